@@ -1,0 +1,155 @@
+"""Cell marking, body forces, solid face velocities and velocity extrapolation."""
+
+from numba import njit, prange
+
+from neuroflip.sim.grid import FLUID, SOLID
+
+
+@njit(parallel=True, cache=True)
+def mark_fluid(flags, count, lo, hi):
+    """Cells of the box that hold a particle and are not solid become FLUID."""
+    for i in prange(lo[0], hi[0]):
+        for j in range(lo[1], hi[1]):
+            for k in range(lo[2], hi[2]):
+                if count[i, j, k] > 0 and flags[i, j, k] != SOLID:
+                    flags[i, j, k] = FLUID
+
+
+@njit(inline="always", cache=True)
+def _face_is_solid(flags, axis, i, j, k, open_mask, n):
+    """True if the face (axis, i, j, k) touches a wall or a SOLID cell."""
+    idx = i if axis == 0 else (j if axis == 1 else k)
+    if idx == 0:
+        return open_mask[2 * axis] == 0
+    if idx == n:
+        return open_mask[2 * axis + 1] == 0
+    if axis == 0:
+        return flags[i - 1, j, k] == SOLID or flags[i, j, k] == SOLID
+    if axis == 1:
+        return flags[i, j - 1, k] == SOLID or flags[i, j, k] == SOLID
+    return flags[i, j, k - 1] == SOLID or flags[i, j, k] == SOLID
+
+
+@njit(parallel=True, cache=True)
+def enforce_solid_faces(vel, axis, flags, lo, hi, open_mask, has_obstacles, solid_velocity):
+    """Faces on walls, and (if the scene has obstacles) faces of SOLID cells, take the
+    solid's normal velocity. Without obstacles only the two wall planes are visited."""
+    n = flags.shape[axis]
+    i1 = hi[0] + (1 if axis == 0 else 0)
+    j1 = hi[1] + (1 if axis == 1 else 0)
+    k1 = hi[2] + (1 if axis == 2 else 0)
+    if has_obstacles:
+        for i in prange(lo[0], i1):
+            for j in range(lo[1], j1):
+                for k in range(lo[2], k1):
+                    if _face_is_solid(flags, axis, i, j, k, open_mask, n):
+                        vel[i, j, k] = solid_velocity
+        return
+    # walls only: the first and last face planes along this axis, if inside the box
+    for side in range(2):
+        idx = 0 if side == 0 else n
+        if open_mask[2 * axis + side] != 0:
+            continue
+        if axis == 0 and lo[0] <= idx < i1:
+            vel[idx, lo[1]:j1, lo[2]:k1] = solid_velocity
+        elif axis == 1 and lo[1] <= idx < j1:
+            vel[lo[0]:i1, idx, lo[2]:k1] = solid_velocity
+        elif axis == 2 and lo[2] <= idx < k1:
+            vel[lo[0]:i1, lo[1]:j1, idx] = solid_velocity
+
+
+@njit(parallel=True, cache=True)
+def fluid_face_mask(valid, axis, flags, lo, hi):
+    """Faces with a FLUID cell on either side (the faces projection made divergence-free)."""
+    n = flags.shape[axis]
+    i1 = hi[0] + (1 if axis == 0 else 0)
+    j1 = hi[1] + (1 if axis == 1 else 0)
+    k1 = hi[2] + (1 if axis == 2 else 0)
+    for i in prange(lo[0], i1):
+        for j in range(lo[1], j1):
+            for k in range(lo[2], k1):
+                idx = i if axis == 0 else (j if axis == 1 else k)
+                f = False
+                if idx > 0:
+                    if axis == 0:
+                        f = flags[i - 1, j, k] == FLUID
+                    elif axis == 1:
+                        f = flags[i, j - 1, k] == FLUID
+                    else:
+                        f = flags[i, j, k - 1] == FLUID
+                if idx < n and not f:
+                    f = flags[i, j, k] == FLUID
+                valid[i, j, k] = 1 if f else 0
+
+
+@njit(parallel=True, cache=True)
+def _extrapolate_layer(vel, valid, i0, i1, j0, j1, k0, k1):
+    nx, ny, nz = vel.shape
+    for i in prange(i0, i1):
+        for j in range(j0, j1):
+            for k in range(k0, k1):
+                if valid[i, j, k] != 0:
+                    continue
+                s = 0.0
+                c = 0
+                if i > 0 and valid[i - 1, j, k] == 1:
+                    s += vel[i - 1, j, k]
+                    c += 1
+                if i < nx - 1 and valid[i + 1, j, k] == 1:
+                    s += vel[i + 1, j, k]
+                    c += 1
+                if j > 0 and valid[i, j - 1, k] == 1:
+                    s += vel[i, j - 1, k]
+                    c += 1
+                if j < ny - 1 and valid[i, j + 1, k] == 1:
+                    s += vel[i, j + 1, k]
+                    c += 1
+                if k > 0 and valid[i, j, k - 1] == 1:
+                    s += vel[i, j, k - 1]
+                    c += 1
+                if k < nz - 1 and valid[i, j, k + 1] == 1:
+                    s += vel[i, j, k + 1]
+                    c += 1
+                if c > 0:
+                    vel[i, j, k] = s / c
+                    valid[i, j, k] = 2
+
+
+@njit(parallel=True, cache=True)
+def _promote(valid, i0, i1, j0, j1, k0, k1):
+    for i in prange(i0, i1):
+        for j in range(j0, j1):
+            for k in range(k0, k1):
+                if valid[i, j, k] == 2:
+                    valid[i, j, k] = 1
+
+
+def extrapolate(vel, valid, axis, lo, hi, layers):
+    """Fill faces not marked valid, layer by layer, with the mean of valid neighbours.
+
+    ``valid`` (uint8, 1 = known) is updated in place; faces never reached keep 0.
+    """
+    i1 = hi[0] + (1 if axis == 0 else 0)
+    j1 = hi[1] + (1 if axis == 1 else 0)
+    k1 = hi[2] + (1 if axis == 2 else 0)
+    for _ in range(layers):
+        _extrapolate_layer(vel, valid, lo[0], i1, lo[1], j1, lo[2], k1)
+        _promote(valid, lo[0], i1, lo[1], j1, lo[2], k1)
+    sl = (slice(lo[0], i1), slice(lo[1], j1), slice(lo[2], k1))
+    box = vel[sl]
+    box[valid[sl] == 0] = 0.0
+
+
+def box_slices(lo, hi, axis=None):
+    """numpy slices of the box, of its cells (axis None) or of one face grid."""
+    ext = [0, 0, 0]
+    if axis is not None:
+        ext[axis] = 1
+    return tuple(slice(int(a), int(b) + e) for a, b, e in zip(lo, hi, ext))
+
+
+def add_body_force(vel, axis, lo, hi, dv):
+    """Add dv (m/s) to every face of one component inside the box."""
+    if dv != 0.0:
+        vel[box_slices(lo, hi, axis)] += dv
+

@@ -1,0 +1,53 @@
+"""Trilinear sampling on the MAC grid: one helper for every staggered field.
+
+A field sampled at world point x uses grid coordinate x/dx - offset, where the
+offset is (0, .5, .5) for u, (.5, 0, .5) for v, (.5, .5, 0) for w and
+(.5, .5, .5) for cell-centred fields. Coordinates are clamped to the sample
+range, so weights always sum to one (mass is never lost at the walls).
+"""
+
+import numpy as np
+from numba import njit
+
+# Sample offsets per staggered component (u, v, w) and for cell centres.
+OFFSETS = np.array([[0.0, 0.5, 0.5], [0.5, 0.0, 0.5], [0.5, 0.5, 0.0], [0.5, 0.5, 0.5]])
+
+
+@njit(inline="always", cache=True)
+def base_frac(g, n):
+    """Lower sample index and fraction for grid coordinate g on an axis of n >= 2 samples."""
+    if g < 0.0:
+        g = 0.0
+    top = n - 1.0
+    if g > top:
+        g = top
+    b = int(g)
+    if b > n - 2:
+        b = n - 2
+    return b, g - b
+
+
+@njit(inline="always", cache=True)
+def sample(field, x, y, z, inv_dx, ox, oy, oz):
+    """Trilinear value of a grid field at world point (x, y, z)."""
+    nx, ny, nz = field.shape
+    i, fx = base_frac(x * inv_dx - ox, nx)
+    j, fy = base_frac(y * inv_dx - oy, ny)
+    k, fz = base_frac(z * inv_dx - oz, nz)
+    c00 = field[i, j, k] * (1.0 - fx) + field[i + 1, j, k] * fx
+    c10 = field[i, j + 1, k] * (1.0 - fx) + field[i + 1, j + 1, k] * fx
+    c01 = field[i, j, k + 1] * (1.0 - fx) + field[i + 1, j, k + 1] * fx
+    c11 = field[i, j + 1, k + 1] * (1.0 - fx) + field[i + 1, j + 1, k + 1] * fx
+    c0 = c00 * (1.0 - fy) + c10 * fy
+    c1 = c01 * (1.0 - fy) + c11 * fy
+    return c0 * (1.0 - fz) + c1 * fz
+
+
+@njit(inline="always", cache=True)
+def sample_velocity(u, v, w, x, y, z, inv_dx):
+    """Velocity (m/s) at a world point from the three face grids."""
+    return (
+        sample(u, x, y, z, inv_dx, 0.0, 0.5, 0.5),
+        sample(v, x, y, z, inv_dx, 0.5, 0.0, 0.5),
+        sample(w, x, y, z, inv_dx, 0.5, 0.5, 0.0),
+    )

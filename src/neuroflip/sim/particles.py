@@ -1,0 +1,101 @@
+"""Particles: seeding, RK2 advection, push-out of solids, removal past open sides."""
+
+import numpy as np
+from numba import njit, prange
+
+from neuroflip.sim.interp import sample, sample_velocity
+
+
+def seed_particles(liquid_mask_fn, solid, dx, rng):
+    """Seed 2x2x2 jittered particles per cell: one per sub-cell, kept where the sub-cell
+    point lies inside the liquid (``liquid_mask_fn(points) -> bool``) and outside solids.
+
+    Returns (positions (n, 3) in metres, number of points dropped inside obstacles).
+    """
+    nx, ny, nz = solid.shape
+    ii, jj, kk = np.meshgrid(np.arange(2 * nx), np.arange(2 * ny), np.arange(2 * nz), indexing="ij")
+    sub = np.stack([ii.ravel(), jj.ravel(), kk.ravel()], axis=1).astype(np.float64)
+    pts = (sub + rng.random(sub.shape)) * (0.5 * dx)
+    inside = liquid_mask_fn(pts)
+    pts = pts[inside]
+    cells = np.minimum((pts / dx).astype(np.int64), np.array([nx - 1, ny - 1, nz - 1]))
+    in_solid = solid[cells[:, 0], cells[:, 1], cells[:, 2]] != 0
+    return np.ascontiguousarray(pts[~in_solid]), int(in_solid.sum())
+
+
+@njit(inline="always", cache=True)
+def _keep_inside(x, lo, hi, open_lo, open_hi):
+    """Clamp one coordinate into [lo, hi] at walls; returns (x, left_domain)."""
+    if x < lo:
+        if open_lo:
+            return x, True
+        return lo, False
+    if x > hi:
+        if open_hi:
+            return x, True
+        return hi, False
+    return x, False
+
+
+@njit(parallel=True, cache=True)
+def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
+    """Midpoint (RK2) advection through the grid velocity; walls clamp, open sides flag ``gone``."""
+    inv_dx = 1.0 / dx
+    eps = 1e-4 * dx
+    for p in prange(pos.shape[0]):
+        x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
+        a, b, c = sample_velocity(u, v, w, x, y, z, inv_dx)
+        xm, ym, zm = x + 0.5 * dt * a, y + 0.5 * dt * b, z + 0.5 * dt * c
+        a, b, c = sample_velocity(u, v, w, xm, ym, zm, inv_dx)
+        out = False
+        nxp, o = _keep_inside(x + dt * a, eps, extent[0] - eps, open_mask[0], open_mask[1])
+        out |= o
+        nyp, o = _keep_inside(y + dt * b, eps, extent[1] - eps, open_mask[2], open_mask[3])
+        out |= o
+        nzp, o = _keep_inside(z + dt * c, eps, extent[2] - eps, open_mask[4], open_mask[5])
+        out |= o
+        pos[p, 0], pos[p, 1], pos[p, 2] = nxp, nyp, nzp
+        gone[p] = out
+
+
+@njit(parallel=True, cache=True)
+def push_out_of_solids(pos, solid_sdf, dx, extent):
+    """Move particles that lie within a tenth of a cell of (or inside) a solid out along
+    the solid's distance gradient. ``solid_sdf`` is cell-centred, metres, negative inside."""
+    inv_dx = 1.0 / dx
+    margin = 0.1 * dx
+    h = 0.25 * dx
+    eps = 1e-4 * dx
+    for p in prange(pos.shape[0]):
+        for _ in range(3):
+            x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
+            d = sample(solid_sdf, x, y, z, inv_dx, 0.5, 0.5, 0.5)
+            if d >= margin:
+                break
+            gx = sample(solid_sdf, x + h, y, z, inv_dx, .5, .5, .5) - sample(solid_sdf, x - h, y, z, inv_dx, .5, .5, .5)
+            gy = sample(solid_sdf, x, y + h, z, inv_dx, .5, .5, .5) - sample(solid_sdf, x, y - h, z, inv_dx, .5, .5, .5)
+            gz = sample(solid_sdf, x, y, z + h, inv_dx, .5, .5, .5) - sample(solid_sdf, x, y, z - h, inv_dx, .5, .5, .5)
+            g = np.sqrt(gx * gx + gy * gy + gz * gz)
+            if g < 1e-12:
+                break
+            s = (margin - d) / g
+            pos[p, 0] = min(max(x + s * gx, eps), extent[0] - eps)
+            pos[p, 1] = min(max(y + s * gy, eps), extent[1] - eps)
+            pos[p, 2] = min(max(z + s * gz, eps), extent[2] - eps)
+
+
+def max_speed(vel):
+    """Largest particle speed (m/s); NaN if any velocity is NaN."""
+    if vel.shape[0] == 0:
+        return 0.0
+    return float(np.sqrt(np.max(np.einsum("ij,ij->i", vel, vel))))
+
+
+def active_box(pos, shape, dx, margin):
+    """Cell index box [lo, hi) holding every particle plus ``margin`` cells, clipped to the grid."""
+    n = np.array(shape)
+    if pos.shape[0] == 0:
+        return np.zeros(3, np.int64), np.zeros(3, np.int64)
+    lo = np.floor(pos.min(axis=0) / dx).astype(np.int64) - margin
+    hi = np.floor(pos.max(axis=0) / dx).astype(np.int64) + 1 + margin
+    return np.clip(lo, 0, n), np.clip(hi, 0, n)

@@ -1,0 +1,313 @@
+"""The liquid-cell Poisson system of DESIGN.md, in dimensionless form.
+
+For every FLUID cell c with k_c non-SOLID neighbours (AIR neighbours have
+p_hat = 0):   sum_{n non-solid} p_hat_n - k_c p_hat_c = d_hat_c,
+with d_hat = dt * div(u*) and p_hat = p dt^2 / (rho dx^2). The unknowns are
+the FLUID cells only, numbered in C (i, j, k) order inside the active box, so
+that the i-1, j-1, k-1 neighbours of a cell always come earlier (what MIC(0)
+needs). A = -L is symmetric positive definite on every FLUID region that
+touches AIR; a region that touches none (a closed, full tank) is singular and
+is solved with zero-mean d_hat and zero-mean p_hat.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit, prange
+
+from neuroflip.sim.grid import AIR, FLUID, SOLID
+
+# neighbour slots: i-1, i+1, j-1, j+1, k-1, k+1
+_DI = np.array([-1, 1, 0, 0, 0, 0])
+_DJ = np.array([0, 0, -1, 1, 0, 0])
+_DK = np.array([0, 0, 0, 0, -1, 1])
+
+
+@njit(cache=True)
+def _number_fluid_cells(flags, lo, hi, index):
+    n = 0
+    for i in range(lo[0], hi[0]):
+        for j in range(lo[1], hi[1]):
+            for k in range(lo[2], hi[2]):
+                if flags[i, j, k] == FLUID:
+                    index[i - lo[0], j - lo[1], k - lo[2]] = n
+                    n += 1
+                else:
+                    index[i - lo[0], j - lo[1], k - lo[2]] = -1
+    cells = np.empty((n, 3), np.int32)
+    for i in range(lo[0], hi[0]):
+        for j in range(lo[1], hi[1]):
+            for k in range(lo[2], hi[2]):
+                c = index[i - lo[0], j - lo[1], k - lo[2]]
+                if c >= 0:
+                    cells[c, 0], cells[c, 1], cells[c, 2] = i, j, k
+    return cells
+
+
+@njit(parallel=True, cache=True)
+def _neighbours(flags, cells, index, lo, open_mask, nbr, diag, touches_air):
+    nx, ny, nz = flags.shape
+    for c in prange(cells.shape[0]):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        kc = 0
+        air = False
+        for d in range(6):
+            a, b, e = i + _DI[d], j + _DJ[d], k + _DK[d]
+            nbr[c, d] = -1
+            if a < 0 or a >= nx or b < 0 or b >= ny or e < 0 or e >= nz:
+                if open_mask[d]:  # outside an open side is AIR
+                    kc += 1
+                    air = True
+                continue
+            f = flags[a, b, e]
+            if f == SOLID:
+                continue
+            kc += 1
+            if f == FLUID:
+                nbr[c, d] = index[a - lo[0], b - lo[1], e - lo[2]]
+            else:
+                air = True
+        diag[c] = kc
+        touches_air[c] = air
+
+
+@njit(cache=True)
+def _components(nbr, touches_air):
+    """Connected FLUID regions (labels) and, per region, whether it touches AIR."""
+    n = nbr.shape[0]
+    label = np.full(n, -1, np.int32)
+    stack = np.empty(n, np.int32)
+    has_air = []
+    ncomp = 0
+    for s in range(n):
+        if label[s] >= 0:
+            continue
+        label[s] = ncomp
+        top = 0
+        stack[0] = s
+        air = False
+        while top >= 0:
+            c = stack[top]
+            top -= 1
+            air = air or touches_air[c]
+            for d in range(6):
+                m = nbr[c, d]
+                if m >= 0 and label[m] < 0:
+                    label[m] = ncomp
+                    top += 1
+                    stack[top] = m
+        has_air.append(air)
+        ncomp += 1
+    out = np.empty(ncomp, np.bool_)
+    for q in range(ncomp):
+        out[q] = has_air[q]
+    return label, out
+
+
+@njit(parallel=True, cache=True)
+def _divergence(u, v, w, cells, scale, out):
+    for c in prange(cells.shape[0]):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        out[c] = scale * (u[i + 1, j, k] - u[i, j, k] + v[i, j + 1, k] - v[i, j, k]
+                          + w[i, j, k + 1] - w[i, j, k])
+
+
+@njit(parallel=True, cache=True)
+def apply_laplacian(p, nbr, diag, out):
+    """out = L p = sum_{FLUID n} p_n - k_c p_c (AIR neighbours contribute p = 0)."""
+    for c in prange(p.shape[0]):
+        s = -diag[c] * p[c]
+        for d in range(6):
+            m = nbr[c, d]
+            if m >= 0:
+                s += p[m]
+        out[c] = s
+
+
+@njit(cache=True)
+def project_out_mean(x, label, singular, counts):
+    """Remove the mean of x over every singular (air-free) region, in place."""
+    nc = singular.shape[0]
+    sums = np.zeros(nc)
+    for c in range(x.shape[0]):
+        sums[label[c]] += x[c]
+    for c in range(x.shape[0]):
+        q = label[c]
+        if singular[q]:
+            x[c] -= sums[q] / counts[q]
+
+
+@njit(parallel=True, cache=True)
+def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask):
+    """u -= scale * (p_right - p_left) on faces between two non-solid cells, one FLUID."""
+    nx, ny, nz = flags.shape
+    n = flags.shape[axis]
+    bx, by, bz = p_grid_index.shape
+    i1 = lo[0] + bx + (1 if axis == 0 else 0)
+    j1 = lo[1] + by + (1 if axis == 1 else 0)
+    k1 = lo[2] + bz + (1 if axis == 2 else 0)
+    for i in prange(lo[0], i1):
+        for j in range(lo[1], j1):
+            for k in range(lo[2], k1):
+                idx = i if axis == 0 else (j if axis == 1 else k)
+                # left cell
+                li = i - 1 if axis == 0 else i
+                lj = j - 1 if axis == 1 else j
+                lk = k - 1 if axis == 2 else k
+                pl = 0.0
+                lf = False
+                if idx == 0:
+                    if open_mask[2 * axis] == 0:
+                        continue
+                else:
+                    f = flags[li, lj, lk]
+                    if f == SOLID:
+                        continue
+                    if f == FLUID:
+                        lf = True
+                        pl = p[p_grid_index[li - lo[0], lj - lo[1], lk - lo[2]]]
+                pr = 0.0
+                rf = False
+                if idx == n:
+                    if open_mask[2 * axis + 1] == 0:
+                        continue
+                else:
+                    f = flags[i, j, k]
+                    if f == SOLID:
+                        continue
+                    if f == FLUID:
+                        rf = True
+                        pr = p[p_grid_index[i - lo[0], j - lo[1], k - lo[2]]]
+                if lf or rf:
+                    vel[i, j, k] -= scale * (pr - pl)
+
+
+@njit(parallel=True, cache=True)
+def scatter_to_grid(x, cells, out):
+    for c in prange(cells.shape[0]):
+        out[cells[c, 0], cells[c, 1], cells[c, 2]] = x[c]
+
+
+@njit(parallel=True, cache=True)
+def gather_from_grid(grid, cells, out):
+    for c in prange(cells.shape[0]):
+        out[c] = grid[cells[c, 0], cells[c, 1], cells[c, 2]]
+
+
+@dataclass
+class PoissonSystem:
+    """One step's pressure system over the FLUID cells, plus what a solver asked for.
+
+    d_hat, diag, nbr are per FLUID cell; ``extras`` holds grid fields (p_prev,
+    phi, u_star, u_prev; dimensionless) only when the solver's ``needs`` name them.
+    """
+
+    flags: np.ndarray  # uint8 (nx, ny, nz)
+    lo: np.ndarray  # active box of cells [lo, hi)
+    hi: np.ndarray
+    cells: np.ndarray  # (n, 3) int32, C order
+    index: np.ndarray  # box-local int32, -1 where not FLUID
+    nbr: np.ndarray  # (n, 6) int32, FLUID neighbour or -1
+    diag: np.ndarray  # (n,) float64: k_c
+    d_hat: np.ndarray  # (n,) dt * div(u*), singular regions made zero-mean
+    label: np.ndarray  # (n,) region of each cell
+    singular: np.ndarray  # (regions,) bool: region touches no AIR
+    counts: np.ndarray  # (regions,) cells per region
+    dt: float
+    dx: float
+    rho: float
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.cells.shape[0])
+
+    @property
+    def has_singular(self) -> bool:
+        return bool(self.singular.any())
+
+    def laplacian(self, p: np.ndarray) -> np.ndarray:
+        out = np.empty_like(p)
+        apply_laplacian(p, self.nbr, self.diag, out)
+        return out
+
+    def relative_residual(self, p: np.ndarray) -> float:
+        """||d_hat - L p|| / ||d_hat|| (0 when d_hat is zero and p solves it)."""
+        r = self.d_hat - self.laplacian(p)
+        nd = float(np.linalg.norm(self.d_hat))
+        nr = float(np.linalg.norm(r))
+        return nr / nd if nd > 0 else (0.0 if nr == 0 else np.inf)
+
+    def to_grid(self, p: np.ndarray) -> np.ndarray:
+        out = np.zeros(self.flags.shape)
+        scatter_to_grid(p, self.cells, out)
+        return out
+
+    def from_grid(self, grid: np.ndarray) -> np.ndarray:
+        out = np.empty(self.n)
+        gather_from_grid(grid, self.cells, out)
+        return out
+
+    def matrix_csr(self):
+        """A = -L as CSR arrays (data, indices, indptr): SPD where every region has AIR."""
+        n = self.n
+        rows = [np.arange(n)]
+        cols = [np.arange(n)]
+        vals = [self.diag.astype(np.float64)]
+        for d in range(6):
+            m = self.nbr[:, d]
+            ok = m >= 0
+            rows.append(np.nonzero(ok)[0])
+            cols.append(m[ok])
+            vals.append(-np.ones(int(ok.sum())))
+        r = np.concatenate(rows)
+        c = np.concatenate(cols)
+        v = np.concatenate(vals)
+        order = np.lexsort((c, r))
+        r, c, v = r[order], c[order], v[order]
+        indptr = np.zeros(n + 1, np.int64)
+        np.add.at(indptr, r + 1, 1)
+        return v, c.astype(np.int64), np.cumsum(indptr)
+
+
+def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho) -> PoissonSystem:
+    """Number the FLUID cells of the box, find their neighbours and regions, and take
+    d_hat = dt * div(u*) from the face velocities (m/s)."""
+    lo = np.asarray(lo, np.int64)
+    hi = np.asarray(hi, np.int64)
+    index = np.empty(tuple(np.maximum(hi - lo, 0)), np.int32)
+    cells = _number_fluid_cells(flags, lo, hi, index)
+    n = cells.shape[0]
+    nbr = np.empty((n, 6), np.int32)
+    diag = np.empty(n)
+    touches_air = np.empty(n, np.bool_)
+    _neighbours(flags, cells, index, lo, open_mask, nbr, diag, touches_air)
+    label, has_air = _components(nbr, touches_air)
+    singular = ~has_air
+    counts = np.bincount(label, minlength=singular.shape[0]).astype(np.float64)
+    d_hat = np.empty(n)
+    _divergence(u, v, w, cells, dt / dx, d_hat)
+    if singular.any():
+        project_out_mean(d_hat, label, singular, counts)
+    return PoissonSystem(flags, lo, hi, cells, index, nbr, diag, d_hat, label, singular,
+                         counts, dt, dx, rho)
+
+
+def apply_pressure_gradient(system: PoissonSystem, p_hat, u, v, w, open_mask):
+    """u_til -= p_hat_right - p_hat_left, i.e. u -= (dx / dt) * (p_hat_r - p_hat_l) in m/s."""
+    scale = system.dx / system.dt
+    for axis, vel in enumerate((u, v, w)):
+        _apply_gradient(vel, axis, system.index, p_hat, system.lo, scale, system.flags, open_mask)
+
+
+def divergence(system: PoissonSystem, u, v, w) -> np.ndarray:
+    """div u (1/s) per FLUID cell of the system."""
+    out = np.empty(system.n)
+    _divergence(u, v, w, system.cells, 1.0 / system.dx, out)
+    return out
+
+
+__all__ = ["AIR", "FLUID", "SOLID", "PoissonSystem", "assemble", "apply_pressure_gradient",
+           "divergence", "apply_laplacian", "project_out_mean"]

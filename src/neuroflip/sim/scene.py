@@ -1,0 +1,151 @@
+"""Scene specs (the user's format of DESIGN.md) and the initial state they build."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from neuroflip.sim.errors import ConfigError
+from neuroflip.sim.grid import SIDES, Grid
+from neuroflip.sim.shapes import LIQUID_SHAPES, OBSTACLE_SHAPES, inside, parse_shape, voxelise
+
+
+def _no_loader(path, key):
+    raise ConfigError(key, path, "a readable file (no file loader was given to the simulator)")
+
+
+@dataclass
+class SceneSpec:
+    size: tuple
+    resolution: int
+    fps: float
+    frames: int
+    liquid: list = field(default_factory=list)
+    obstacles: list = field(default_factory=list)
+    open_sides: tuple = ()
+    motion: dict | None = None
+    name: str = "scene"
+
+    @classmethod
+    def from_dict(cls, d, prefix="scene"):
+        d = dict(d)
+
+        def num(key, cast=float, low=None, strict=True):
+            if key not in d or d[key] is None:
+                raise ConfigError(f"{prefix}.{key}", None, "required")
+            try:
+                x = cast(d[key])
+                if cast is int and float(d[key]) != x:
+                    raise ValueError
+            except (TypeError, ValueError):
+                raise ConfigError(f"{prefix}.{key}", d[key], f"a {cast.__name__}") from None
+            if low is not None and (x <= low if strict else x < low) or not np.isfinite(x):
+                rel = ">" if strict else ">="
+                raise ConfigError(f"{prefix}.{key}", d[key], f"a {cast.__name__} {rel} {low}")
+            return x
+
+        size = d.get("size")
+        try:
+            size = tuple(float(s) for s in size)
+            assert len(size) == 3 and all(s > 0 and np.isfinite(s) for s in size)
+        except (TypeError, ValueError, AssertionError):
+            raise ConfigError(f"{prefix}.size", d.get("size"), "three lengths > 0 in metres") from None
+        res = num("resolution", int, 8, strict=False)
+        grid_shape = Grid(size, res).shape
+        if min(grid_shape) < 2:
+            raise ConfigError(f"{prefix}.resolution", res, f"large enough for >= 2 cells on every "
+                              f"axis (this size gives {grid_shape})")
+        fps = num("fps", float, 0.0)
+        frames = num("frames", int, 0, strict=False)
+        sides = tuple(d.get("open_sides") or ())
+        for s in sides:
+            if s not in SIDES:
+                raise ConfigError(f"{prefix}.open_sides", list(sides), f"a subset of {list(SIDES)}")
+        motion = d.get("motion")
+        if motion is not None:
+            motion = dict(motion)
+            if motion.get("axis") not in ("x", "y", "z"):
+                raise ConfigError(f"{prefix}.motion.axis", motion.get("axis"), "one of x, y, z")
+            for key in ("amplitude", "period"):
+                try:
+                    ok = float(motion.get(key)) > 0
+                except (TypeError, ValueError):
+                    ok = False
+                if not ok:
+                    raise ConfigError(f"{prefix}.motion.{key}", motion.get(key), "a number > 0")
+        return cls(size, res, fps, frames, list(d.get("liquid") or []),
+                   list(d.get("obstacles") or []), sides, motion, str(d.get("name", "scene")))
+
+
+@dataclass
+class SimParams:
+    """Numerical settings (validated); see conf/simulate.yaml for their meaning."""
+
+    cfl: float = 1.0
+    flip_ratio: float = 0.95
+    max_substeps: int = 32
+    band: float = 5.0
+    gravity: float = 9.81
+    rho: float = 1000.0
+    seed: int = 0
+    active_region: bool = True
+
+    @classmethod
+    def from_dict(cls, d, prefix="sim"):
+        p = cls(**{k: v for k, v in dict(d).items() if k in cls.__dataclass_fields__})
+        checks = [("cfl", p.cfl > 0, "a number > 0"),
+                  ("flip_ratio", 0 <= p.flip_ratio <= 1, "a number in [0, 1]"),
+                  ("max_substeps", int(p.max_substeps) >= 1, "an integer >= 1"),
+                  ("band", p.band >= 2, "a number >= 2 (cells)"),
+                  ("rho", p.rho > 0, "a number > 0 (kg/m^3)")]
+        for key, ok, what in checks:
+            if not ok:
+                raise ConfigError(f"{prefix}.{key}", getattr(p, key), what)
+        p.max_substeps = int(p.max_substeps)
+        return p
+
+
+@dataclass
+class InitialState:
+    grid: Grid
+    solid: np.ndarray  # uint8 (nx, ny, nz)
+    positions: np.ndarray  # (n, 3) metres
+    velocities: np.ndarray  # (n, 3) m/s
+    obstacles: list
+    liquid: list
+    removed_in_solids: int
+
+
+def build_initial_state(spec: SceneSpec, seed: int = 0, mesh_loader=None, array_loader=None):
+    """Voxelise the obstacles and seed the liquid; a pure function of (spec, seed)."""
+    grid = Grid(tuple(spec.size), spec.resolution, tuple(spec.open_sides))
+    extent = grid.extent
+    loaders = {"mesh": mesh_loader or _no_loader, "array": array_loader or _no_loader}
+    obstacles = [parse_shape(s, f"scene.obstacles[{i}]", extent, OBSTACLE_SHAPES, loaders)
+                 for i, s in enumerate(spec.obstacles)]
+    liquid = [parse_shape(s, f"scene.liquid[{i}]", extent, LIQUID_SHAPES, loaders)
+              for i, s in enumerate(spec.liquid)]
+    solid = np.zeros(grid.shape, np.uint8)
+    for ob in obstacles:
+        solid |= voxelise(ob, grid)
+
+    def in_liquid(pts):
+        m = np.zeros(len(pts), bool)
+        for sh in liquid:
+            m |= inside(sh, pts, extent)
+        return m
+
+    from neuroflip.sim.particles import seed_particles
+
+    rng = np.random.default_rng(seed)
+    pos, dropped = seed_particles(in_liquid, solid, grid.dx, rng)
+    vel = np.zeros_like(pos)
+    for sh in liquid:  # initial velocities, last shape wins where shapes overlap
+        if "velocity" in sh:
+            vel[inside(sh, pos, extent)] = sh["velocity"]
+    if dropped:
+        warnings.warn(f"{dropped} liquid particles overlapped obstacles and were removed",
+                      stacklevel=2)
+    return InitialState(grid, solid, pos, vel, obstacles, liquid, dropped)

@@ -1,0 +1,283 @@
+"""The FLIP simulation: a thin owner of the arrays that calls one kernel per stage."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+
+import numpy as np
+
+from neuroflip.sim import boundary, levelset, particles, poisson, transfer
+from neuroflip.sim.errors import SimulationError
+from neuroflip.sim.grid import SOLID
+from neuroflip.sim.scene import SceneSpec, SimParams, build_initial_state
+from neuroflip.sim.solvers import PressureSolver, SolveResult
+
+# Stages that move particles (the ones the thread-scaling benchmark reports).
+PARTICLE_STAGES = ("p2g", "g2p", "advect")
+
+RECORD_FIELDS = frozenset({"p_prev", "phi", "u_star", "u_prev"})
+
+
+def _cell_centred(u, v, w, scale):
+    """(3, nx, ny, nz) face-averaged velocity times scale (dt/dx gives u_til)."""
+    return np.stack([0.5 * (u[1:] + u[:-1]), 0.5 * (v[:, 1:] + v[:, :-1]),
+                     0.5 * (w[:, :, 1:] + w[:, :, :-1])]) * scale
+
+
+class Simulation:
+    """FLIP on a MAC grid with a pluggable pressure solver.
+
+    ``capture`` names extra fields (of RECORD_FIELDS) that every system should carry
+    beyond what the solver needs (data generation asks for all of them).
+    """
+
+    def __init__(self, spec: SceneSpec, params: SimParams, solver: PressureSolver,
+                 mesh_loader=None, array_loader=None, capture=frozenset()):
+        self.spec, self.params, self.solver = spec, params, solver
+        init = build_initial_state(spec, params.seed, mesh_loader, array_loader)
+        self.init = init
+        self.grid = g = init.grid
+        self.dx = g.dx
+        self.extent = g.extent
+        self.open_mask = g.open_mask
+        self.pos = init.positions
+        self.vel = init.velocities
+        self.solid = init.solid
+        self.has_obstacles = bool(init.solid.any())
+        self.base_flags = (init.solid * SOLID).astype(np.uint8)
+        self.flags = self.base_flags.copy()
+        shape = g.shape
+        self.u = [np.zeros(g.face_shape(a)) for a in range(3)]
+        self.valid = [np.zeros(g.face_shape(a), np.uint8) for a in range(3)]
+        self.density = np.zeros(shape)
+        self.count = np.zeros(shape, np.int32)
+        self.phi = np.full(shape, float(params.band))
+        self.p_prev = np.zeros(shape)
+        self.dt_prev = None
+        self.solid_sdf = (levelset.solid_distance(init.solid, params.band) * self.dx
+                          if self.has_obstacles else None)
+        self.layers = int(math.ceil(params.cfl)) + 2
+        self.lo = np.zeros(3, np.int64)
+        self.hi = np.zeros(3, np.int64)
+        self.capture = frozenset(capture) | frozenset(getattr(solver, "needs", ()))
+        self.time = 0.0
+        self.frame = 0
+        self.steps = 0
+        self.removed_particles = 0
+        self.stage_ms = defaultdict(float)
+        self.last_system = None
+        self.last_result = None
+        self.step_hooks = []  # callables(sim, system, result), after each solve
+        self._transfer_to_grid()
+        self._build_level_set()
+        self.volume0 = self.volume()
+
+    # ------------------------------------------------------------ helpers
+    @contextmanager
+    def _timed(self, stage):
+        t0 = time.perf_counter()
+        yield
+        self.stage_ms[stage] += (time.perf_counter() - t0) * 1e3
+
+    def _update_box(self):
+        old_lo, old_hi = self.lo, self.hi
+        if self.params.active_region:
+            self.lo, self.hi = particles.active_box(self.pos, self.grid.shape, self.dx,
+                                                    self.layers + 2)
+        else:
+            self.lo, self.hi = np.zeros(3, np.int64), np.array(self.grid.shape, np.int64)
+        # clear what the previous box left behind
+        for a in range(3):
+            sl = boundary.box_slices(old_lo, old_hi, a)
+            self.u[a][sl] = 0.0
+            self.valid[a][sl] = 0
+        sl = boundary.box_slices(old_lo, old_hi)
+        self.density[sl] = 0.0
+        self.count[sl] = 0
+        self.phi[sl] = self.params.band
+        self.flags[sl] = self.base_flags[sl]
+
+    # ------------------------------------------------------------ stages
+    def _transfer_to_grid(self):
+        self._update_box()
+        out = (*self.u, *self.valid, self.density, self.count)
+        transfer.p2g(self.pos, self.vel, self.dx, self.grid.shape, self.lo, self.hi, out)
+
+    def _mark_cells(self):
+        boundary.mark_fluid(self.flags, self.count, self.lo, self.hi)
+
+    def _build_level_set(self):
+        self.phi = levelset.liquid_level_set(self.density, self.lo, self.hi, self.params.band)
+
+    def _extrapolate(self, after_projection):
+        for a in range(3):
+            if after_projection:
+                boundary.fluid_face_mask(self.valid[a], a, self.flags, self.lo, self.hi)
+            boundary.extrapolate(self.u[a], self.valid[a], a, self.lo, self.hi, self.layers)
+
+    def _enforce_boundaries(self):
+        for a in range(3):
+            boundary.enforce_solid_faces(self.u[a], a, self.flags, self.lo, self.hi,
+                                         self.open_mask, self.has_obstacles, 0.0)
+
+    def _apply_forces(self, dt):
+        boundary.add_body_force(self.u[1], 1, self.lo, self.hi, -self.params.gravity * dt)
+        m = self.spec.motion
+        if m:  # the tank's frame: its acceleration appears as a body force
+            w = 2.0 * math.pi / float(m["period"])
+            a_tank = -float(m["amplitude"]) * w * w * math.sin(w * (self.time + 0.5 * dt))
+            axis = "xyz".index(m["axis"])
+            boundary.add_body_force(self.u[axis], axis, self.lo, self.hi, -a_tank * dt)
+
+    def _build_system(self, dt, u_old):
+        s = poisson.assemble(self.flags, self.lo, self.hi, self.open_mask, *self.u, dt,
+                             self.dx, self.params.rho)
+        need = self.capture
+        if "p_prev" in need:
+            s.extras["p_prev"] = self.p_prev
+        if "phi" in need:
+            s.extras["phi"] = self.phi
+        if "u_star" in need:
+            s.extras["u_star"] = _cell_centred(*self.u, dt / self.dx)
+        if "u_prev" in need:
+            s.extras["u_prev"] = _cell_centred(*u_old, dt / self.dx)
+        return s
+
+    def _solve(self, system) -> SolveResult:
+        x0 = system.from_grid(self.p_prev) if self.solver.warm_start else None
+        result = self.solver.solve(system, x0)
+        if not np.all(np.isfinite(result.p)):
+            bad = result.p[~np.isfinite(result.p)][0]
+            raise SimulationError(self.frame + 1, "pressure solve", bad,
+                                  f"{self.solver.name} returned a non-finite pressure")
+        return result
+
+    def _project(self, system, result):
+        poisson.apply_pressure_gradient(system, result.p, *self.u, self.open_mask)
+        self.p_prev = system.to_grid(result.p)
+
+    def _transfer_to_particles(self, u_old):
+        du = [self.u[a] - u_old[a] for a in range(3)]
+        transfer.g2p(self.pos, self.vel, *self.u, *du, self.dx, self.params.flip_ratio)
+
+    def _advect(self, dt):
+        gone = np.zeros(self.pos.shape[0], np.bool_)
+        particles.advect(self.pos, *self.u, self.dx, dt, self.extent, self.open_mask, gone)
+        if gone.any():
+            keep = ~gone
+            self.pos = np.ascontiguousarray(self.pos[keep])
+            self.vel = np.ascontiguousarray(self.vel[keep])
+            self.removed_particles += int(gone.sum())
+        if self.has_obstacles:
+            particles.push_out_of_solids(self.pos, self.solid_sdf, self.dx, self.extent)
+
+    # ------------------------------------------------------------ the step
+    def step(self, dt):
+        """One FLIP step of dt seconds (Algorithm 1 of the paper, solve at line 7)."""
+        if self.dt_prev:
+            self.p_prev *= (dt / self.dt_prev) ** 2  # p_hat scales with dt^2
+        with self._timed("p2g"):
+            self._transfer_to_grid()
+        with self._timed("mark"):
+            self._mark_cells()
+        with self._timed("level_set"):
+            self._build_level_set()
+        with self._timed("extrapolate"):
+            self._extrapolate(after_projection=False)
+        u_old = [a.copy() for a in self.u]
+        with self._timed("forces"):
+            self._apply_forces(dt)
+            self._enforce_boundaries()
+        with self._timed("assemble"):
+            system = self._build_system(dt, u_old)
+        with self._timed("solve"):
+            result = self._solve(system)
+        with self._timed("project"):
+            self._project(system, result)
+            self._extrapolate(after_projection=True)
+            self._enforce_boundaries()
+        with self._timed("g2p"):
+            self._transfer_to_particles(u_old)
+        with self._timed("advect"):
+            self._advect(dt)
+        self.time += dt
+        self.dt_prev = dt
+        self.steps += 1
+        self.last_system, self.last_result = system, result
+        for hook in self.step_hooks:
+            hook(self, system, result)
+        return system, result
+
+    # ------------------------------------------------------------ frames
+    def cfl_dt(self):
+        umax = particles.max_speed(self.vel)
+        if not math.isfinite(umax):
+            raise SimulationError(self.frame + 1, "particle velocities", umax,
+                                  "a particle velocity is not finite")
+        return self.params.cfl * self.dx / (umax + math.sqrt(5.0 * self.dx * self.params.gravity))
+
+    def advance_frame(self):
+        """Substep to the next frame time; returns that frame's metrics row."""
+        t_end = (self.frame + 1) / self.spec.fps
+        t0 = time.perf_counter()
+        solve_ms = 0.0
+        iters = 0
+        residual = 0.0
+        substeps = 0
+        dt = 0.0
+        while t_end - self.time > 1e-9 * max(1.0, t_end):
+            remaining = t_end - self.time
+            dt_cfl = self.cfl_dt()
+            left = max(1, math.ceil(remaining / dt_cfl - 1e-9))
+            if substeps + left > self.params.max_substeps:
+                raise SimulationError(self.frame + 1, "cfl", round(dt_cfl, 8),
+                                      f"CFL {self.params.cfl} needs {substeps + left} substeps, "
+                                      f"more than sim.max_substeps={self.params.max_substeps}")
+            dt = remaining / left
+            system, result = self.step(dt)
+            substeps += 1
+            solve_ms += result.ms
+            iters += result.iterations
+            residual = max(residual, result.residual)
+        self.frame += 1
+        self.time = t_end
+        row = self.metrics()
+        row.update(frame=self.frame, substeps=substeps, dt=dt, solver_iters=iters,
+                   solver_residual=residual, solve_ms=solve_ms,
+                   step_ms=(time.perf_counter() - t0) * 1e3)
+        return row
+
+    def volume(self):
+        return float(levelset.volume_fraction(self.phi).sum() * self.dx ** 3)
+
+    def kinetic_energy(self):
+        m = self.params.rho * self.dx ** 3 / 8.0
+        return float(0.5 * m * np.einsum("ij,ij->", self.vel, self.vel))
+
+    def divergence_after_projection(self):
+        if self.last_system is None or self.last_system.n == 0:
+            return 0.0, 0.0
+        d = np.abs(poisson.divergence(self.last_system, *self.u))
+        return float(d.mean()), float(d.max())
+
+    def metrics(self):
+        vol = self.volume()
+        dmean, dmax = self.divergence_after_projection()
+        return {
+            "frame": self.frame, "time": self.time, "substeps": 0, "dt": 0.0,
+            "fluid_cells": int(self.last_system.n if self.last_system else
+                               np.count_nonzero(self.count)),
+            "particles": int(self.pos.shape[0]), "solver": self.solver.name,
+            "solver_iters": 0, "solver_residual": 0.0, "solve_ms": 0.0, "step_ms": 0.0,
+            "div_mean_abs": dmean, "div_max_abs": dmax, "volume": vol,
+            "volume_ratio": vol / self.volume0 if self.volume0 > 0 else float("nan"),
+            "kinetic_energy": self.kinetic_energy(),
+        }
+
+
+METRIC_COLUMNS = ["frame", "time", "substeps", "dt", "fluid_cells", "particles", "solver",
+                  "solver_iters", "solver_residual", "solve_ms", "step_ms", "div_mean_abs",
+                  "div_max_abs", "volume", "volume_ratio", "kinetic_energy"]

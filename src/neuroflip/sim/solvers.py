@@ -1,0 +1,309 @@
+"""Pressure solvers behind one interface.
+
+Every solver takes one step's :class:`PoissonSystem` and an optional initial
+guess (per FLUID cell) and returns a :class:`SolveResult`: p_hat per FLUID cell
+(dimensionless), iterations, the final relative residual
+||d_hat - L p|| / ||d_hat|| and wall time. ``needs`` names the extra fields a
+solver wants the system to carry (the NN solver asks for phi, u_star, ...);
+the classical solvers need none, so none are built for them.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from neuroflip.sim.errors import ConfigError
+from neuroflip.sim.poisson import PoissonSystem, apply_laplacian, project_out_mean
+
+
+@dataclass
+class SolveResult:
+    p: np.ndarray  # p_hat per FLUID cell
+    iterations: int
+    residual: float
+    ms: float
+    converged: bool = True
+
+
+class PressureSolver:
+    """Base class: subclasses implement ``_solve``; ``solve`` times it."""
+
+    name = "base"
+    needs: frozenset = frozenset()
+    warm_start = False
+
+    def solve(self, system: PoissonSystem, x0: np.ndarray | None = None) -> SolveResult:
+        t0 = time.perf_counter()
+        if system.n == 0:
+            return SolveResult(np.zeros(0), 0, 0.0, 0.0)
+        p, iters, res, ok = self._solve(system, x0)
+        return SolveResult(p, iters, res, (time.perf_counter() - t0) * 1e3, ok)
+
+    def _solve(self, system, x0):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+# ---------------------------------------------------------------- MIC(0)-PCG
+
+
+@njit(cache=True)
+def mic0_factor(nbr, diag, tau, sigma):
+    """Modified incomplete Cholesky, level 0 (Bridson 2015, Fluid Simulation, ch. 5).
+
+    A has diag k_c and -1 between FLUID neighbours, so A_plus(x) = -1 where x has a
+    FLUID +i (+j, +k) neighbour. Returns precon = 1 / sqrt(e) per cell.
+    """
+    n = diag.shape[0]
+    precon = np.zeros(n)
+    for c in range(n):
+        if diag[c] == 0.0:
+            continue
+        e = diag[c]
+        for a in range(3):  # lower neighbour along axis a: slot 2a
+            m = nbr[c, 2 * a]
+            if m < 0:
+                continue
+            # A_plus_a(m) = -1 since m -> c is a FLUID pair
+            pm = precon[m]
+            e -= pm * pm
+            other = 0.0
+            for b in range(3):
+                if b != a and nbr[m, 2 * b + 1] >= 0:
+                    other += 1.0
+            e -= tau * other * pm * pm
+        if e < sigma * diag[c]:
+            e = diag[c]
+        precon[c] = 1.0 / np.sqrt(e)
+    return precon
+
+
+@njit(cache=True)
+def mic0_apply(nbr, precon, r, z, q):
+    """z = (L L^T)^-1 r with the MIC(0) factor: forward then backward substitution."""
+    n = r.shape[0]
+    for c in range(n):
+        t = r[c]
+        for a in range(3):
+            m = nbr[c, 2 * a]
+            if m >= 0:
+                t += precon[m] * q[m]  # - A_plus(m) * precon[m] * q[m], A_plus = -1
+        q[c] = t * precon[c]
+    for c in range(n - 1, -1, -1):
+        t = q[c]
+        for a in range(3):
+            m = nbr[c, 2 * a + 1]
+            if m >= 0:
+                t += precon[c] * z[m]
+        z[c] = t * precon[c]
+
+
+@njit(parallel=True, cache=True)
+def _matvec_A(p, nbr, diag, out):
+    """out = A p with A = -L (SPD)."""
+    for c in prange(p.shape[0]):
+        s = diag[c] * p[c]
+        for d in range(6):
+            m = nbr[c, d]
+            if m >= 0:
+                s -= p[m]
+        out[c] = s
+
+
+@njit(parallel=True, cache=True)
+def _dot(a, b):
+    s = 0.0
+    for i in prange(a.shape[0]):
+        s += a[i] * b[i]
+    return s
+
+
+@njit(parallel=True, cache=True)
+def _axpy(alpha, x, y):
+    for i in prange(x.shape[0]):
+        y[i] += alpha * x[i]
+
+
+@njit(parallel=True, cache=True)
+def _xpby(x, beta, y):
+    for i in prange(x.shape[0]):
+        y[i] = x[i] + beta * y[i]
+
+
+@njit(cache=True)
+def pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts, use_mean):
+    """Preconditioned CG on A x = b; returns (iterations, relative residual)."""
+    n = b.shape[0]
+    r = np.empty(n)
+    _matvec_A(x, nbr, diag, r)
+    for i in range(n):
+        r[i] = b[i] - r[i]
+    if use_mean:
+        project_out_mean(r, label, singular, counts)
+    bnorm = np.sqrt(_dot(b, b))
+    if bnorm == 0.0:
+        for i in range(n):
+            x[i] = 0.0
+        return 0, 0.0
+    res = np.sqrt(_dot(r, r)) / bnorm
+    if res <= tol:
+        return 0, res
+    z = np.empty(n)
+    q = np.empty(n)
+    mic0_apply(nbr, precon, r, z, q)
+    if use_mean:
+        project_out_mean(z, label, singular, counts)
+    s = z.copy()
+    rho = _dot(z, r)
+    it = 0
+    while it < max_iters:
+        it += 1
+        _matvec_A(s, nbr, diag, z)
+        sz = _dot(s, z)
+        if sz <= 0.0:
+            break
+        alpha = rho / sz
+        _axpy(alpha, s, x)
+        _axpy(-alpha, z, r)
+        res = np.sqrt(_dot(r, r)) / bnorm
+        if res <= tol:
+            break
+        mic0_apply(nbr, precon, r, z, q)
+        if use_mean:
+            project_out_mean(z, label, singular, counts)
+        rho_new = _dot(z, r)
+        _xpby(z, rho_new / rho, s)
+        rho = rho_new
+    if use_mean:
+        project_out_mean(x, label, singular, counts)
+    return it, res
+
+
+class PCGSolver(PressureSolver):
+    """MIC(0)-preconditioned conjugate gradient; the ground truth at tol 1e-5."""
+
+    name = "pcg"
+
+    def __init__(self, tol=1e-5, max_iters=2000, warm_start=False, tau=0.97, sigma=0.25):
+        self.tol, self.max_iters, self.warm_start = float(tol), int(max_iters), bool(warm_start)
+        self.tau, self.sigma = float(tau), float(sigma)
+
+    def _solve(self, system, x0):
+        x = np.zeros(system.n) if x0 is None else np.array(x0, dtype=np.float64)
+        precon = mic0_factor(system.nbr, system.diag, self.tau, self.sigma)
+        b = -system.d_hat
+        it, res = pcg_kernel(system.nbr, system.diag, b, x, self.tol, self.max_iters, precon,
+                             system.label, system.singular, system.counts, system.has_singular)
+        # report the residual of the system as DESIGN.md defines it
+        res = system.relative_residual(x)
+        return x, it, res, res <= self.tol * 1.0001 or it < self.max_iters
+
+
+# ---------------------------------------------------------------- stationary
+
+
+@njit(parallel=True, cache=True)
+def _jacobi_sweep(p, p_new, nbr, diag, d, omega):
+    for c in prange(p.shape[0]):
+        if diag[c] == 0.0:
+            p_new[c] = 0.0
+            continue
+        s = -d[c]
+        for k in range(6):
+            m = nbr[c, k]
+            if m >= 0:
+                s += p[m]
+        p_new[c] = (1.0 - omega) * p[c] + omega * s / diag[c]
+
+
+@njit(parallel=True, cache=True)
+def _gs_colour(p, cells_of_colour, nbr, diag, d, omega):
+    for t in prange(cells_of_colour.shape[0]):
+        c = cells_of_colour[t]
+        if diag[c] == 0.0:
+            p[c] = 0.0
+            continue
+        s = -d[c]
+        for k in range(6):
+            m = nbr[c, k]
+            if m >= 0:
+                s += p[m]
+        p[c] = (1.0 - omega) * p[c] + omega * s / diag[c]
+
+
+def _residual_norm(system, p, tmp):
+    apply_laplacian(p, system.nbr, system.diag, tmp)
+    return float(np.linalg.norm(system.d_hat - tmp))
+
+
+class _Stationary(PressureSolver):
+    def __init__(self, tol=1e-4, max_iters=2000, check_every=10, omega=1.0, warm_start=False):
+        if tol is None and max_iters is None:
+            raise ConfigError("solver.max_iters", max_iters, "give tol, max_iters or both")
+        self.tol = None if tol is None else float(tol)
+        self.max_iters = 2000 if max_iters is None else int(max_iters)
+        self.check_every, self.omega = max(1, int(check_every)), float(omega)
+        self.warm_start = bool(warm_start)
+
+    def _solve(self, system, x0):
+        p = np.zeros(system.n) if x0 is None else np.array(x0, dtype=np.float64)
+        state = self._prepare(system, p)
+        tmp = np.empty_like(p)
+        dn = float(np.linalg.norm(system.d_hat))
+        if dn == 0.0:
+            return np.zeros_like(p), 0, 0.0, True
+        it = 0
+        res = _residual_norm(system, p, tmp) / dn
+        while it < self.max_iters and (self.tol is None or res > self.tol):
+            n = min(self.check_every, self.max_iters - it)
+            for _ in range(n):
+                p = self._sweep(system, p, state)
+            if system.has_singular:
+                project_out_mean(p, system.label, system.singular, system.counts)
+            it += n
+            if self.tol is not None or it >= self.max_iters:
+                res = _residual_norm(system, p, tmp) / dn
+        return p, it, res, self.tol is None or res <= self.tol
+
+
+class JacobiSolver(_Stationary):
+    """(Weighted) Jacobi iteration, to a tolerance or a fixed iteration count."""
+
+    name = "jacobi"
+
+    def _prepare(self, system, p):
+        return [np.empty_like(p)]  # the other half of a double buffer
+
+    def _sweep(self, system, p, spare):
+        new = spare[0]
+        _jacobi_sweep(p, new, system.nbr, system.diag, system.d_hat, self.omega)
+        spare[0] = p
+        return new
+
+
+class GaussSeidelSolver(_Stationary):
+    """Red-black Gauss-Seidel (SOR with omega), each colour updated in parallel."""
+
+    name = "gauss_seidel"
+
+    def _prepare(self, system, p):
+        parity = system.cells.sum(axis=1) % 2
+        return (np.nonzero(parity == 0)[0], np.nonzero(parity == 1)[0])
+
+    def _sweep(self, system, p, colours):
+        for cells in colours:
+            _gs_colour(p, cells, system.nbr, system.diag, system.d_hat, self.omega)
+        return p
+
+
+SOLVERS = {"pcg": PCGSolver, "jacobi": JacobiSolver, "gauss_seidel": GaussSeidelSolver}
+
+
+def make_solver(name: str, **options) -> PressureSolver:
+    """A classical solver by name; the NN solvers register themselves from ``learn``."""
+    if name not in SOLVERS:
+        raise ConfigError("solver.name", name, f"one of {sorted(SOLVERS)}")
+    return SOLVERS[name](**options)
