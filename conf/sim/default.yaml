@@ -1,0 +1,9 @@
+# Numerical settings of the FLIP step.
+cfl: 1.0             # substep dt <= cfl * dx / (max particle speed + sqrt(5 dx g))
+flip_ratio: 0.95     # 1 = pure FLIP, 0 = pure PIC
+max_substeps: 32     # a frame that needs more stops the run (CFL not met)
+band: 5.0            # level-set narrow band, cells
+gravity: 9.81        # m/s^2, along -y
+rho: 1000.0          # kg/m^3
+seed: 0              # particle jitter
+active_region: true  # grid kernels over the liquid's bounding box only (debug: false)

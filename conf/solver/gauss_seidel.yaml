@@ -1,0 +1,7 @@
+# Red-black Gauss-Seidel: to tol, or a fixed count (tol: null, max_iters: N).
+name: gauss_seidel
+tol: 1.0e-4
+max_iters: 2000
+check_every: 10
+omega: 1.0           # over-relaxation (1 = plain Gauss-Seidel)
+warm_start: false

@@ -1,0 +1,1 @@
+"""Thin Hydra entry points: parse config, build objects, call the parts."""

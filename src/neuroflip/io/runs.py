@@ -1,0 +1,79 @@
+"""Run outputs of DESIGN.md: metrics.csv (flushed per frame), summary.json, frames.h5."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+
+class MetricsWriter:
+    """metrics.csv, one row per frame, flushed so a crash keeps every finished row."""
+
+    def __init__(self, path, columns):
+        self.path = Path(path)
+        self._f = open(self.path, "w", newline="")
+        self._w = csv.DictWriter(self._f, fieldnames=columns, extrasaction="ignore")
+        self._w.writeheader()
+        self._f.flush()
+
+    def write(self, row):
+        self._w.writerow({k: _fmt(v) for k, v in row.items()})
+        self._f.flush()
+
+    def close(self):
+        self._f.close()
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return f"{v:.9g}"
+    return v
+
+
+def write_json_atomic(path, obj):
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, default=_json_default)
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+class FramesWriter:
+    """frames.h5: group frames/NNNNNN per saved frame with flags, phi, p, div, particles.
+
+    Each frame is flushed when written, so an interrupted run keeps the frames before it.
+    """
+
+    def __init__(self, path, attrs=None):
+        self.path = Path(path)
+        self._h = h5py.File(self.path, "w")
+        for k, v in (attrs or {}).items():
+            self._h.attrs[k] = v
+        self._frames = self._h.require_group("frames")
+
+    def write(self, frame, fields, attrs):
+        g = self._frames.create_group(f"{frame:06d}")
+        for name, arr in fields.items():
+            arr = np.asarray(arr)
+            kw = {"compression": "gzip", "compression_opts": 4, "shuffle": True} \
+                if arr.size > 1024 else {}
+            g.create_dataset(name, data=arr, **kw)
+        for k, v in attrs.items():
+            g.attrs[k] = v
+        self._h.flush()
+
+    def close(self):
+        self._h.close()

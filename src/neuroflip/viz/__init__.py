@@ -1,0 +1,1 @@
+"""Figures: surface renders, curves, TensorBoard figure logging."""

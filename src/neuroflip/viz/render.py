@@ -1,0 +1,162 @@
+"""Surface renders of the liquid (and obstacles) by ray marching the level sets.
+
+A small numba ray caster: perspective camera, sphere tracing on phi (in cells),
+bisection at the first crossing, Lambert plus a specular highlight, a checker
+floor. Fast enough to render every few frames of a run (tens of ms at 480x320).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from neuroflip.sim.interp import sample
+
+WATER = np.array([0.22, 0.47, 0.85])
+SOLIDC = np.array([0.78, 0.72, 0.62])
+
+
+@njit(cache=True)
+def _field(phi, sdf, has_solid, x, y, z, inv_dx):
+    a = sample(phi, x, y, z, inv_dx, 0.5, 0.5, 0.5)
+    b = sample(sdf, x, y, z, inv_dx, 0.5, 0.5, 0.5) if has_solid else 1e9
+    return a, b
+
+
+@njit(parallel=True, cache=True)
+def _raycast(phi, sdf, has_solid, dx, extent, eye, fwd, right, up, fov, water, solidc, img):
+    h, w, _ = img.shape
+    inv_dx = 1.0 / dx
+    ln = np.sqrt(0.45 ** 2 + 0.8 ** 2 + 0.35 ** 2)
+    lx, ly, lz = 0.45 / ln, 0.8 / ln, 0.35 / ln
+    tanf = np.tan(0.5 * fov)
+    aspect = w / h
+    for py in prange(h):
+        for px in range(w):
+            sx = (2.0 * (px + 0.5) / w - 1.0) * tanf * aspect
+            sy = (1.0 - 2.0 * (py + 0.5) / h) * tanf
+            d0 = fwd[0] + sx * right[0] + sy * up[0]
+            d1 = fwd[1] + sx * right[1] + sy * up[1]
+            d2 = fwd[2] + sx * right[2] + sy * up[2]
+            dn = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            d = (d0 / dn, d1 / dn, d2 / dn)
+            # background: soft vertical gradient
+            shade = 0.85 + 0.15 * sy
+            c0, c1, c2 = 0.93 * shade, 0.95 * shade, 0.98 * shade
+            # slab intersection with the domain box
+            t0, t1 = 0.0, 1e30
+            for a in range(3):
+                if abs(d[a]) < 1e-12:
+                    if eye[a] < 0 or eye[a] > extent[a]:
+                        t1 = -1.0
+                    continue
+                ta = (0.0 - eye[a]) / d[a]
+                tb = (extent[a] - eye[a]) / d[a]
+                if ta > tb:
+                    ta, tb = tb, ta
+                t0 = max(t0, ta)
+                t1 = min(t1, tb)
+            if t1 > t0:
+                t = t0 + 1e-6
+                hit = 0
+                prev_t = t
+                while t < t1:
+                    x, y, z = eye[0] + t * d[0], eye[1] + t * d[1], eye[2] + t * d[2]
+                    a, b = _field(phi, sdf, has_solid, x, y, z, inv_dx)
+                    if a < 0.0:
+                        hit = 1
+                        break
+                    if b < 0.0:
+                        hit = 2
+                        break
+                    prev_t = t
+                    t += max(0.3, 0.8 * min(a, b)) * dx
+                if hit > 0:
+                    lo_t, hi_t = prev_t, t
+                    for _ in range(8):
+                        mid = 0.5 * (lo_t + hi_t)
+                        x, y, z = eye[0] + mid * d[0], eye[1] + mid * d[1], eye[2] + mid * d[2]
+                        a, b = _field(phi, sdf, has_solid, x, y, z, inv_dx)
+                        v = a if hit == 1 else b
+                        if v < 0.0:
+                            hi_t = mid
+                        else:
+                            lo_t = mid
+                    t = hi_t
+                    x, y, z = eye[0] + t * d[0], eye[1] + t * d[1], eye[2] + t * d[2]
+                    e = 0.5 * dx
+                    f = phi if hit == 1 else sdf
+                    nx = sample(f, x + e, y, z, inv_dx, .5, .5, .5) - sample(f, x - e, y, z, inv_dx, .5, .5, .5)
+                    ny = sample(f, x, y + e, z, inv_dx, .5, .5, .5) - sample(f, x, y - e, z, inv_dx, .5, .5, .5)
+                    nz = sample(f, x, y, z + e, inv_dx, .5, .5, .5) - sample(f, x, y, z - e, inv_dx, .5, .5, .5)
+                    nn = np.sqrt(nx * nx + ny * ny + nz * nz) + 1e-12
+                    nx, ny, nz = nx / nn, ny / nn, nz / nn
+                    lam = 0.35 + 0.65 * max(0.0, nx * lx + ny * ly + nz * lz)
+                    if hit == 1:
+                        hx, hy, hz = lx - d[0], ly - d[1], lz - d[2]
+                        hn = np.sqrt(hx * hx + hy * hy + hz * hz) + 1e-12
+                        spec = 0.5 * max(0.0, (nx * hx + ny * hy + nz * hz) / hn) ** 40
+                        c0 = min(1.0, water[0] * lam + spec)
+                        c1 = min(1.0, water[1] * lam + spec)
+                        c2 = min(1.0, water[2] * lam + spec)
+                    else:
+                        c0, c1, c2 = solidc[0] * lam, solidc[1] * lam, solidc[2] * lam
+                elif d[1] < 0.0:
+                    # the floor (y = 0) inside the domain: a checker of 8 tiles a side
+                    tf = -eye[1] / d[1]
+                    fx, fz = eye[0] + tf * d[0], eye[2] + tf * d[2]
+                    if 0.0 <= fx <= extent[0] and 0.0 <= fz <= extent[2]:
+                        tile = max(extent[0], extent[2]) / 8.0
+                        chk = (int(fx / tile) + int(fz / tile)) % 2
+                        g = 0.82 if chk else 0.68
+                        c0, c1, c2 = g, g, g * 0.97
+            img[py, px, 0] = c0
+            img[py, px, 1] = c1
+            img[py, px, 2] = c2
+
+
+def render_surface(phi_hat, solid_phi_hat, dx, extent, width=480, height=320,
+                   azimuth=35.0, elevation=28.0, distance=1.25, fov_deg=40.0):
+    """An RGB float image (height, width, 3) of the liquid surface and obstacles.
+
+    ``phi_hat`` and ``solid_phi_hat`` are cell-centred signed distances in cells
+    (the latter may be None). The camera orbits the domain centre.
+    """
+    extent = np.asarray(extent, np.float64)
+    centre = 0.5 * extent
+    centre[1] *= 0.7
+    r = distance * float(np.linalg.norm(extent))
+    az, el = np.radians(azimuth), np.radians(elevation)
+    eye = centre + r * np.array([np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)])
+    fwd = centre - eye
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    img = np.zeros((height, width, 3))
+    has_solid = solid_phi_hat is not None
+    sdf = solid_phi_hat if has_solid else np.zeros((2, 2, 2))
+    _raycast(np.ascontiguousarray(phi_hat, dtype=np.float64),
+             np.ascontiguousarray(sdf, dtype=np.float64), has_solid, float(dx), extent,
+             eye, fwd, right, up, np.radians(fov_deg), WATER, SOLIDC, img)
+    return img
+
+
+def save_png(img, path, title=None):
+    """Write an image with matplotlib (no GUI backend needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if title is None:
+        plt.imsave(path, np.clip(img, 0, 1))
+        return
+    h, w, _ = img.shape
+    fig = plt.figure(figsize=(w / 100, h / 100), dpi=100)
+    ax = fig.add_axes([0, 0, 1, 1])
+    ax.imshow(np.clip(img, 0, 1))
+    ax.axis("off")
+    ax.text(8, 18, title, fontsize=9, color="0.15")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,60 @@
+import math
+
+import numpy as np
+import pytest
+
+from neuroflip.apps.common import build_simulation
+from neuroflip.sim.grid import FLUID
+
+
+def test_hydrostatic_pressure_and_rest(compose_sim_cfg):
+    sim = build_simulation(compose_sim_cfg("scene=hydrostatic", "frames=60"))
+    for _ in range(60):
+        sim.advance_frame()
+    s = sim.last_system
+    p = sim.p_prev * sim.params.rho * sim.dx ** 2 / s.dt ** 2  # p_hat -> Pa
+    fluid = sim.flags == FLUID
+    top = fluid.sum(axis=1)  # first AIR cell per column: p = 0 at its centre
+    j = np.arange(sim.grid.shape[1])[None, :, None]
+    h = (top[:, None, :] - j) * sim.dx  # depth below that centre
+    below = fluid & (j < top[:, None, :] - 1)  # below the top layer
+    assert below.sum() > 1000
+    rgh = sim.params.rho * sim.params.gravity * h[below]
+    assert np.max(np.abs(p[below] - rgh) / rgh) < 0.01
+    speed = np.sqrt((sim.vel ** 2).sum(axis=1)).max()
+    assert speed < 1e-3  # m/s after one second: at rest
+    assert abs(sim.metrics()["volume_ratio"] - 1) < 1e-3
+
+
+def test_dam_break_keeps_volume(compose_sim_cfg):
+    sim = build_simulation(compose_sim_cfg("scene=dam_break", "resolution=48", "frames=150"))
+    ratios = [sim.advance_frame()["volume_ratio"] for _ in range(150)]
+    assert 0.97 <= min(ratios) and max(ratios) <= 1.03, (min(ratios), max(ratios))
+
+
+def _end_difference(sim, ncols=4):
+    """Column height at the left end minus at the right end (m), from the level set."""
+    frac = np.clip(0.5 - sim.phi, 0, 1)
+    col = frac.sum(axis=(1, 2)) / frac.shape[2] * sim.dx
+    return col[:ncols].mean() - col[-ncols:].mean()
+
+
+@pytest.mark.slow
+def test_sloshing_period_matches_linear_theory(compose_sim_cfg):
+    """The first mode's period from the zero crossings of the end-to-end surface difference."""
+    cfg = compose_sim_cfg("scene=sloshing", "sim.flip_ratio=0.99")
+    sim = build_simulation(cfg)
+    t, h = [], []
+    for _ in range(cfg.scene.frames):
+        sim.advance_frame()
+        t.append(sim.time)
+        h.append(_end_difference(sim))
+    t, h = np.array(t), np.array(h)
+    idx = np.nonzero(np.sign(h[:-1]) != np.sign(h[1:]))[0]
+    tc = t[idx] - h[idx] * (t[idx + 1] - t[idx]) / (h[idx + 1] - h[idx])
+    assert len(tc) >= 5, tc  # at least two and a half periods survive the damping
+    period = 2 * np.mean(np.diff(tc))  # crossings are half a period apart
+    L, depth = sim.extent[0], cfg.scene.liquid[0].depth
+    k = math.pi / L
+    theory = 2 * math.pi / math.sqrt(sim.params.gravity * k * math.tanh(k * depth))
+    assert abs(period - theory) / theory < 0.05, (period, theory)
