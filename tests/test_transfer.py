@@ -10,15 +10,6 @@ def _particles(n=4000, shape=(8, 6, 5), dx=0.1, seed=1):
     return pos, vel
 
 
-def _buffers(shape, threads):
-    nx, ny, nz = shape
-    su = np.zeros((threads, nx + 1, ny, nz))
-    sv = np.zeros((threads, nx, ny + 1, nz))
-    sw = np.zeros((threads, nx, ny, nz + 1))
-    return (su, su.copy(), sv, sv.copy(), sw, sw.copy(), np.zeros((threads, *shape)),
-            np.zeros((threads, *shape), np.int32))
-
-
 def _outputs(shape):
     nx, ny, nz = shape
     return (np.zeros((nx + 1, ny, nz)), np.zeros((nx, ny + 1, nz)), np.zeros((nx, ny, nz + 1)),
@@ -29,8 +20,9 @@ def _outputs(shape):
 def test_p2g_conserves_mass_and_momentum():
     shape, dx = (8, 6, 5), 0.1
     pos, vel = _particles(shape=shape, dx=dx)
-    su, wu, sv, wv, sw, ww, dens, cnt = b = _buffers(shape, 1)
-    transfer._splat_serial(pos, vel, 1.0 / dx, *b, 0.125)
+    lo, hi = np.zeros(3, np.int64), np.array(shape)
+    su, wu, sv, wv, sw, ww, dens, cnt = b = transfer.splat_buffers(1, lo, hi)
+    transfer._splat_serial(pos, vel, 1.0 / dx, hi, lo, *b, 0.125)
     n = len(pos)
     for s, w, comp in ((su, wu, 0), (sv, wv, 1), (sw, ww, 2)):
         assert np.isclose(w.sum(), n, rtol=1e-12)  # every particle's weights sum to one
@@ -39,7 +31,6 @@ def test_p2g_conserves_mass_and_momentum():
     assert cnt.sum() == n
     # the averaged face velocities carry the same momentum: sum_f m_f u_f = sum_p v_p
     out = _outputs(shape)
-    lo, hi = np.zeros(3, np.int64), np.array(shape)
     transfer.p2g_serial(pos, vel, dx, shape, lo, hi, out)
     for comp, (s, w) in enumerate(((su, wu), (sv, wv), (sw, ww))):
         assert np.isclose((out[comp] * w[0]).sum(), vel[:, comp].sum(), atol=1e-9)

@@ -12,7 +12,7 @@ phi_hat is in cells (phi / dx), negative inside the liquid.
 """
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 
 @njit(cache=True)
@@ -72,12 +72,12 @@ def fast_sweep(dist, frozen, lo, hi, band):
                                 dist[i, j, k] = min(d, big)
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def _seed_from_indicator(ind, lo, hi, band, dist, frozen, sign):
     """Cells beside a sign change of ``ind`` (positive outside, in cells) keep it as
     their distance; others start at ``band``."""
     nx, ny, nz = ind.shape
-    for i in range(lo[0], hi[0]):
+    for i in prange(lo[0], hi[0]):
         for j in range(lo[1], hi[1]):
             for k in range(lo[2], hi[2]):
                 s = ind[i, j, k]

@@ -1,5 +1,6 @@
 """Particles: seeding, RK2 advection, push-out of solids, removal past open sides."""
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -91,11 +92,32 @@ def max_speed(vel):
     return float(np.sqrt(np.max(np.einsum("ij,ij->i", vel, vel))))
 
 
+@njit(parallel=True, cache=True)
+def _bounds(pos, T):
+    n = pos.shape[0]
+    lo = np.full((T, 3), np.inf)
+    hi = np.full((T, 3), -np.inf)
+    for t in prange(T):
+        for p in range((t * n) // T, ((t + 1) * n) // T):
+            for a in range(3):
+                x = pos[p, a]
+                if x < lo[t, a]:
+                    lo[t, a] = x
+                if x > hi[t, a]:
+                    hi[t, a] = x
+    out = np.empty((2, 3))
+    for a in range(3):
+        out[0, a] = lo[:, a].min()
+        out[1, a] = hi[:, a].max()
+    return out
+
+
 def active_box(pos, shape, dx, margin):
     """Cell index box [lo, hi) holding every particle plus ``margin`` cells, clipped to the grid."""
     n = np.array(shape)
     if pos.shape[0] == 0:
         return np.zeros(3, np.int64), np.zeros(3, np.int64)
-    lo = np.floor(pos.min(axis=0) / dx).astype(np.int64) - margin
-    hi = np.floor(pos.max(axis=0) / dx).astype(np.int64) + 1 + margin
+    b = _bounds(pos, numba.get_num_threads())
+    lo = np.floor(b[0] / dx).astype(np.int64) - margin
+    hi = np.floor(b[1] / dx).astype(np.int64) + 1 + margin
     return np.clip(lo, 0, n), np.clip(hi, 0, n)

@@ -126,6 +126,30 @@ def apply_laplacian(p, nbr, diag, out):
         out[c] = s
 
 
+@njit(parallel=True, cache=True)
+def norm2(x):
+    """Euclidean norm without BLAS (OpenBLAS threads would fight numba's on few cores)."""
+    s = 0.0
+    for i in prange(x.shape[0]):
+        s += x[i] * x[i]
+    return np.sqrt(s)
+
+
+@njit(parallel=True, cache=True)
+def residual_norm(d, p, nbr, diag):
+    """||d - L p||_2, fused."""
+    s = 0.0
+    for c in prange(p.shape[0]):
+        lp = -diag[c] * p[c]
+        for k in range(6):
+            m = nbr[c, k]
+            if m >= 0:
+                lp += p[m]
+        r = d[c] - lp
+        s += r * r
+    return np.sqrt(s)
+
+
 @njit(cache=True)
 def project_out_mean(x, label, singular, counts):
     """Remove the mean of x over every singular (air-free) region, in place."""
@@ -235,9 +259,8 @@ class PoissonSystem:
 
     def relative_residual(self, p: np.ndarray) -> float:
         """||d_hat - L p|| / ||d_hat|| (0 when d_hat is zero and p solves it)."""
-        r = self.d_hat - self.laplacian(p)
-        nd = float(np.linalg.norm(self.d_hat))
-        nr = float(np.linalg.norm(r))
+        nd = float(norm2(self.d_hat))
+        nr = float(residual_norm(self.d_hat, p, self.nbr, self.diag))
         return nr / nd if nd > 0 else (0.0 if nr == 0 else np.inf)
 
     def to_grid(self, p: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit, prange
 
 from neuroflip.sim.errors import ConfigError
-from neuroflip.sim.poisson import PoissonSystem, apply_laplacian, project_out_mean
+from neuroflip.sim.poisson import PoissonSystem, norm2, project_out_mean, residual_norm
 
 
 @dataclass
@@ -234,9 +234,8 @@ def _gs_colour(p, cells_of_colour, nbr, diag, d, omega):
         p[c] = (1.0 - omega) * p[c] + omega * s / diag[c]
 
 
-def _residual_norm(system, p, tmp):
-    apply_laplacian(p, system.nbr, system.diag, tmp)
-    return float(np.linalg.norm(system.d_hat - tmp))
+def _residual_norm(system, p):
+    return float(residual_norm(system.d_hat, p, system.nbr, system.diag))
 
 
 class _Stationary(PressureSolver):
@@ -251,12 +250,11 @@ class _Stationary(PressureSolver):
     def _solve(self, system, x0):
         p = np.zeros(system.n) if x0 is None else np.array(x0, dtype=np.float64)
         state = self._prepare(system, p)
-        tmp = np.empty_like(p)
-        dn = float(np.linalg.norm(system.d_hat))
+        dn = float(norm2(system.d_hat))
         if dn == 0.0:
             return np.zeros_like(p), 0, 0.0, True
         it = 0
-        res = _residual_norm(system, p, tmp) / dn
+        res = _residual_norm(system, p) / dn
         while it < self.max_iters and (self.tol is None or res > self.tol):
             n = min(self.check_every, self.max_iters - it)
             for _ in range(n):
@@ -265,7 +263,7 @@ class _Stationary(PressureSolver):
                 project_out_mean(p, system.label, system.singular, system.counts)
             it += n
             if self.tol is not None or it >= self.max_iters:
-                res = _residual_norm(system, p, tmp) / dn
+                res = _residual_norm(system, p) / dn
         return p, it, res, self.tol is None or res <= self.tol
 
 
