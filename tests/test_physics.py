@@ -57,4 +57,6 @@ def test_sloshing_period_matches_linear_theory(compose_sim_cfg):
     L, depth = sim.extent[0], cfg.scene.liquid[0].depth
     k = math.pi / L
     theory = 2 * math.pi / math.sqrt(sim.params.gravity * k * math.tanh(k * depth))
+    print(f"sloshing period {period:.4f} s, linear theory {theory:.4f} s, "
+          f"error {100 * (period - theory) / theory:+.1f}%")
     assert abs(period - theory) / theory < 0.05, (period, theory)
