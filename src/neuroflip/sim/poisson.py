@@ -268,6 +268,13 @@ class PoissonSystem:
         scatter_to_grid(p, self.cells, out)
         return out
 
+    def to_box(self, x: np.ndarray) -> np.ndarray:
+        """A per-cell vector as an array over the active box (0 outside FLUID cells)."""
+        out = np.zeros(self.index.shape)
+        c = self.cells - self.lo.astype(np.int32)
+        out[c[:, 0], c[:, 1], c[:, 2]] = x
+        return out
+
     def from_grid(self, grid: np.ndarray) -> np.ndarray:
         out = np.empty(self.n)
         gather_from_grid(grid, self.cells, out)
@@ -316,6 +323,26 @@ def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho) -> PoissonSystem:
         project_out_mean(d_hat, label, singular, counts)
     return PoissonSystem(flags, lo, hi, cells, index, nbr, diag, d_hat, label, singular,
                          counts, dt, dx, rho)
+
+
+def assemble_from_divergence(flags, d_hat_grid, open_mask, dt=1.0, dx=1.0, rho=1.0):
+    """The system of a stored frame record: FLUID cells of ``flags`` with their stored
+    d_hat; beyond the array's sides lies AIR where ``open_mask`` says so, else SOLID."""
+    lo = np.zeros(3, np.int64)
+    hi = np.array(flags.shape, np.int64)
+    index = np.empty(flags.shape, np.int32)
+    cells = _number_fluid_cells(flags, lo, hi, index)
+    n = cells.shape[0]
+    nbr = np.empty((n, 6), np.int32)
+    diag = np.empty(n)
+    touches_air = np.empty(n, np.bool_)
+    _neighbours(flags, cells, index, lo, np.asarray(open_mask, np.uint8), nbr, diag, touches_air)
+    label, has_air = _components(nbr, touches_air)
+    singular = ~has_air
+    counts = np.bincount(label, minlength=singular.shape[0]).astype(np.float64)
+    d_hat = np.ascontiguousarray(d_hat_grid[cells[:, 0], cells[:, 1], cells[:, 2]], np.float64)
+    return PoissonSystem(flags, lo, hi, cells, index, nbr, diag, d_hat, label, singular, counts,
+                         dt, dx, rho)
 
 
 def apply_pressure_gradient(system: PoissonSystem, p_hat, u, v, w, open_mask):

@@ -21,10 +21,15 @@ PARTICLE_STAGES = ("p2g", "g2p", "advect")
 RECORD_FIELDS = frozenset({"p_prev", "phi", "u_star", "u_prev"})
 
 
-def _cell_centred(u, v, w, scale):
-    """(3, nx, ny, nz) face-averaged velocity times scale (dt/dx gives u_til)."""
-    return np.stack([0.5 * (u[1:] + u[:-1]), 0.5 * (v[:, 1:] + v[:, :-1]),
-                     0.5 * (w[:, :, 1:] + w[:, :, :-1])]) * scale
+def cell_centred_box(u, v, w, lo, hi, scale):
+    """(3, bx, by, bz) face-averaged velocity over the box [lo, hi), times scale
+    (dt/dx gives u_til, the velocity as a Courant number)."""
+    (i0, j0, k0), (i1, j1, k1) = lo, hi
+    return np.stack([
+        0.5 * (u[i0 + 1:i1 + 1, j0:j1, k0:k1] + u[i0:i1, j0:j1, k0:k1]),
+        0.5 * (v[i0:i1, j0 + 1:j1 + 1, k0:k1] + v[i0:i1, j0:j1, k0:k1]),
+        0.5 * (w[i0:i1, j0:j1, k0 + 1:k1 + 1] + w[i0:i1, j0:j1, k0:k1]),
+    ]) * scale
 
 
 class Simulation:
@@ -135,16 +140,40 @@ class Simulation:
     def _build_system(self, dt, u_old):
         s = poisson.assemble(self.flags, self.lo, self.hi, self.open_mask, *self.u, dt,
                              self.dx, self.params.rho)
+        # extras are crops to the active box, which holds every FLUID cell and its
+        # neighbours (but at the grid's own sides, beyond which lies SOLID or AIR)
         need = self.capture
+        sl = boundary.box_slices(self.lo, self.hi)
         if "p_prev" in need:
-            s.extras["p_prev"] = self.p_prev
+            s.extras["p_prev"] = self.p_prev[sl]
         if "phi" in need:
-            s.extras["phi"] = self.phi
+            s.extras["phi"] = self.phi[sl]
         if "u_star" in need:
-            s.extras["u_star"] = _cell_centred(*self.u, dt / self.dx)
+            s.extras["u_star"] = cell_centred_box(*self.u, self.lo, self.hi, dt / self.dx)
         if "u_prev" in need:
-            s.extras["u_prev"] = _cell_centred(*u_old, dt / self.dx)
+            s.extras["u_prev"] = cell_centred_box(*u_old, self.lo, self.hi, dt / self.dx)
         return s
+
+    def crop_border(self, lo, hi):
+        """uint8[6]: 1 where beyond a side of the box [lo, hi) lies AIR (an open side of the
+        grid that the box touches), else 0 (SOLID, or an inner edge no FLUID cell touches)."""
+        n = np.array(self.grid.shape)
+        touch = [lo[0] == 0, hi[0] == n[0], lo[1] == 0, hi[1] == n[1], lo[2] == 0, hi[2] == n[2]]
+        return np.array([1 if (t and o) else 0 for t, o in zip(touch, self.open_mask)], np.uint8)
+
+    def frame_record(self):
+        """The last substep's frame record (DESIGN.md), cropped to the active box.
+
+        Needs ``capture`` to include RECORD_FIELDS. Returns (arrays, attrs)."""
+        s, r = self.last_system, self.last_result
+        sl = boundary.box_slices(s.lo, s.hi)
+        return ({"flags": s.flags[sl], "p": s.to_box(r.p), "div": s.to_box(s.d_hat),
+                 "p_prev": s.extras["p_prev"], "phi": s.extras["phi"],
+                 "u_star": s.extras["u_star"], "u_prev": s.extras["u_prev"]},
+                {"frame": self.frame, "step": self.steps, "time": self.time, "dt": s.dt,
+                 "dx": s.dx, "rho": s.rho, "origin": np.asarray(s.lo, np.int64),
+                 "border": self.crop_border(s.lo, s.hi), "residual": r.residual,
+                 "iterations": r.iterations})
 
     def _solve(self, system) -> SolveResult:
         x0 = system.from_grid(self.p_prev) if self.solver.warm_start else None

@@ -1,0 +1,25 @@
+# neuroflip-generate: PCG-solved frame records of randomized scenes, as HDF5.
+#   neuroflip-generate preset=small
+#   neuroflip-generate -m preset=small shard=0,1 hydra/launcher=neuroflip_joblib
+defaults:
+  - preset: small
+  - sim: default
+  - _self_
+
+output: data/${preset.name}_shard${shard}.h5   # the index file; simulations beside it
+overwrite: false     # replace an existing dataset made with another config
+shard: 0             # shard s simulates seeds seed_base + 1000 s + i
+seed_base: 0
+tolerance: 1.0e-5    # PCG relative residual of every stored target
+max_iters: 5000
+threads: null
+progress: true
+
+hydra:
+  run:
+    dir: outputs/generate/${preset.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/generate/${preset.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: shard${shard}
+  job:
+    chdir: false
