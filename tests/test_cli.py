@@ -31,7 +31,7 @@ def test_simulate_writes_metrics_summary_renders_and_frames(tmp_path):
                              "solver", "solver_iters", "solver_residual", "solve_ms", "step_ms",
                              "div_mean_abs", "div_max_abs", "volume", "volume_ratio",
                              "kinetic_energy"]
-    assert all(float(r["solver_residual"]) <= 1.0001e-5 for r in rows)
+    assert all(float(r["solver_residual"]) <= 1e-5 for r in rows)
     summary = json.load(open(out / "summary.json"))
     assert summary["status"] == "ok" and summary["frames"] == 4
     assert sorted(os.listdir(out / "renders")) == ["frame_000000.png", "frame_000002.png",

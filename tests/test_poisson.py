@@ -41,7 +41,7 @@ def test_solvers_agree_with_direct_solve(seed, open_sides):
     for solver in (PCGSolver(tol=1e-10), JacobiSolver(tol=1e-9, max_iters=200000),
                    GaussSeidelSolver(tol=1e-9, max_iters=200000)):
         r = solver.solve(s)
-        assert r.residual <= solver.tol * 1.0001, solver.name
+        assert r.residual <= solver.tol, solver.name
         np.testing.assert_allclose(r.p[rows], ref[rows], rtol=1e-6,
                                    atol=1e-7 * np.abs(ref).max(), err_msg=solver.name)
 
@@ -57,7 +57,7 @@ def test_closed_full_tank_solves():
                    GaussSeidelSolver(tol=1e-6, max_iters=100000)):
         r = solver.solve(s)
         assert np.all(np.isfinite(r.p))
-        assert r.residual <= solver.tol * 1.0001, solver.name
+        assert r.residual <= solver.tol, solver.name
         assert abs(r.p.mean()) < 1e-10
 
 

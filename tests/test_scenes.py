@@ -22,7 +22,7 @@ def test_scene_runs_at_r24_for_10_frames(scene, compose_sim_cfg):
     for _ in range(10):
         row = sim.advance_frame()
         assert np.isfinite(row["volume"]) and np.isfinite(row["kinetic_energy"])
-        assert row["solver_residual"] <= 1e-5 * 1.0001
+        assert row["solver_residual"] <= 1e-5
     assert sim.frame == 10
     if scene != "flood_city":  # the only scene with open sides loses liquid on purpose
         assert 0.85 < row["volume_ratio"] < 1.1, row

@@ -69,16 +69,18 @@ def cmd_info(paths, max_frames=None):
     samples_total = 0
     for sim in sims:
         nbytes += sim.path.stat().st_size
-        frames = sim.frames if max_frames is None else sim.frames[:max_frames]
         n_samples = 0
-        for fr in frames:
+        for k, fr in enumerate(sim.frames):
+            full = max_frames is None or k < max_frames  # field statistics on these
             try:
-                arrays, _ = reader.read(sim, fr)
+                arrays, _ = reader.read(sim, fr, FIELDS if full else ("flags",))
             except DatasetError as e:
                 errors.append(str(e))
                 continue
             fluid = arrays["flags"] == FLUID
             n_samples += int(fluid.sum())
+            if not full:
+                continue
             for f, st in stats.items():
                 a = arrays[f]
                 v = a[:, fluid] if a.ndim == 4 else a[fluid]
@@ -128,7 +130,7 @@ def _main(argv=None):
     try:
         if args.cmd == "info":
             return cmd_info(args.paths, args.max_frames)
-        return cmd_check(args.paths, args.tol * 1.0001, not args.no_progress)
+        return cmd_check(args.paths, args.tol, not args.no_progress)
     except DatasetError as e:
         print(f"neuroflip-data: error: {e}", file=sys.stderr)
         return 2

@@ -114,9 +114,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         "medians": {k: med(k) for k in ("step_ms", "solve_ms", "solver_iters", "substeps",
                                         "solver_residual", "div_mean_abs", "fluid_cells")},
         "stage_ms_per_frame": {k: v / max(sim.frame, 1) for k, v in sim.stage_ms.items()},
-        "unconverged_steps": sum(1 for r in rows if r["solver_residual"] > getattr(
-            sim.solver, "tol", None or float("inf")) * 1.0001) if getattr(sim.solver, "tol", None)
-        else 0,
+        "unconverged_steps": sim.unconverged_steps,
         "config": OmegaConf.to_container(cfg, resolve=True),
         "version": neuroflip.__version__,
     }

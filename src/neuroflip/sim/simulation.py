@@ -72,6 +72,7 @@ class Simulation:
         self.frame = 0
         self.steps = 0
         self.removed_particles = 0
+        self.unconverged_steps = 0  # solves that stopped above their tolerance
         self.stage_ms = defaultdict(float)
         self.last_system = None
         self.last_result = None
@@ -236,6 +237,8 @@ class Simulation:
         self.dt_prev = dt
         self.steps += 1
         self.last_system, self.last_result = system, result
+        if not result.converged:
+            self.unconverged_steps += 1
         for hook in self.step_hooks:
             hook(self, system, result)
         return system, result

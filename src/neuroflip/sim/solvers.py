@@ -195,11 +195,18 @@ class PCGSolver(PressureSolver):
         x = np.zeros(system.n) if x0 is None else np.array(x0, dtype=np.float64)
         precon = mic0_factor(system.nbr, system.diag, self.tau, self.sigma)
         b = -system.d_hat
-        it, res = pcg_kernel(system.nbr, system.diag, b, x, self.tol, self.max_iters, precon,
-                             system.label, system.singular, system.counts, system.has_singular)
-        # report the residual of the system as DESIGN.md defines it
-        res = system.relative_residual(x)
-        return x, it, res, res <= self.tol * 1.0001 or it < self.max_iters
+        total = 0
+        for _ in range(4):
+            it, _ = pcg_kernel(system.nbr, system.diag, b, x, self.tol, self.max_iters - total,
+                               precon, system.label, system.singular, system.counts,
+                               system.has_singular)
+            total += it
+            # the recurrence's residual drifts from the true one: judge by the true residual
+            # of DESIGN.md's system, and restart from x if it is not yet met
+            res = system.relative_residual(x)
+            if res <= self.tol or total >= self.max_iters:
+                break
+        return x, total, res, res <= self.tol
 
 
 # ---------------------------------------------------------------- stationary

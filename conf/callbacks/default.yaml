@@ -1,0 +1,10 @@
+model_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${run_dir}/checkpoints
+  filename: "best-{epoch:03d}"
+  monitor: val/loss
+  mode: min
+  save_last: true
+  save_top_k: 1
+data_wait:
+  _target_: neuroflip.learn.callbacks.DataWaitTimer

@@ -1,0 +1,4 @@
+path: data/paper_shard*.h5
+batch_frames: 1
+num_workers: 2
+stats_frames: 400

@@ -1,0 +1,4 @@
+path: data/small_shard*.h5   # index file(s) or a glob; several read as one dataset
+batch_frames: 1              # whole frames per batch (L_d needs every neighbour)
+num_workers: 1               # DataLoader worker processes (each opens its own HDF5 handles)
+stats_frames: 200            # training frames used for the normalisation statistics

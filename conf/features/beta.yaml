@@ -1,0 +1,2 @@
+# feature vector beta (see src/neuroflip/learn/features.py)
+name: beta

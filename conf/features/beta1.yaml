@@ -1,0 +1,2 @@
+# feature vector beta1 (see src/neuroflip/learn/features.py)
+name: beta1

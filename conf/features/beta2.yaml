@@ -1,0 +1,2 @@
+# feature vector beta2 (see src/neuroflip/learn/features.py)
+name: beta2

@@ -1,0 +1,125 @@
+"""neuroflip-train: fit the pressure network; one run per config, sweeps with -m."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+import traceback
+from pathlib import Path
+
+import hydra
+import lightning as L
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from neuroflip.apps.common import CONF_DIR
+from neuroflip.io.dataset import DatasetError
+from neuroflip.learn.data import FrameDataModule
+from neuroflip.learn.features import VARIANTS
+from neuroflip.learn.model import PressureModule, n_parameters
+
+log = logging.getLogger("neuroflip.train")
+
+
+class TrainConfigError(ValueError):
+    pass
+
+
+def check_resume(ckpt_path, features):
+    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    hp = ckpt.get("hyper_parameters", {})
+    if hp.get("features") != features:
+        raise TrainConfigError(
+            f"ckpt_path={ckpt_path}: trained with features={hp.get('features')} "
+            f"(dim {VARIANTS.get(hp.get('features'), '?')}), the config asks for "
+            f"features={features} (dim {VARIANTS[features]})")
+
+
+def train(cfg: DictConfig, run_dir: Path) -> dict:
+    L.seed_everything(int(cfg.seed), workers=True)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    variant = cfg.features.name
+    if variant not in VARIANTS:
+        raise TrainConfigError(f"features.name={variant!r}: one of {sorted(VARIANTS)}")
+    if cfg.ckpt_path:
+        check_resume(cfg.ckpt_path, variant)
+    dm = FrameDataModule(cfg.data.path, variant, cfg.data.batch_frames, cfg.data.num_workers,
+                         cfg.data.stats_frames)
+    dm.setup()
+    mean, std, p_scale = dm.stats
+    module = PressureModule(features=variant, activation=cfg.model.activation,
+                            layers=cfg.model.layers, width_mult=cfg.model.width_mult,
+                            w=float(cfg.loss.w), lr=float(cfg.model.lr),
+                            weight_decay=float(cfg.model.weight_decay),
+                            feat_mean=mean, feat_std=std, p_scale=p_scale)
+    log.info("features=%s (dim %d), activation=%s, w=%g: %d parameters; %d/%d/%d frames",
+             variant, VARIANTS[variant], cfg.model.activation, cfg.loss.w,
+             n_parameters(module.net), len(dm.splits["train"]), len(dm.splits["val"]),
+             len(dm.splits["test"]))
+    callbacks = [instantiate(c) for c in cfg.callbacks.values()]
+    logger = instantiate(cfg.logger)
+    trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=logger,
+                          default_root_dir=str(run_dir))
+    trainer.fit(module, datamodule=dm, ckpt_path=cfg.ckpt_path)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
+    ckpt_cb = next((c for c in callbacks if isinstance(c, L.pytorch.callbacks.ModelCheckpoint)),
+                   None)
+    best = ckpt_cb.best_model_path if ckpt_cb and ckpt_cb.best_model_path else None
+    if cfg.test and len(dm.splits["test"]):
+        res = trainer.test(module, datamodule=dm, ckpt_path=best or None, verbose=False)
+        metrics.update({k: float(v) for k, v in (res[0] if res else {}).items()})
+    timer = next((c for c in callbacks if type(c).__name__ == "DataWaitTimer"), None)
+    if timer and timer.history:
+        metrics["perf/data_wait_frac_mean"] = sum(h["perf/data_wait_frac"] for h in
+                                                  timer.history) / len(timer.history)
+    hp = {"features": variant, "w": float(cfg.loss.w), "activation": cfg.model.activation,
+          "layers": int(cfg.model.layers), "lr": float(cfg.model.lr), "seed": int(cfg.seed),
+          "parameters": n_parameters(module.net)}
+    final = {f"hp/{k.replace('/', '_')}": metrics[k] for k in
+             ("val/loss", "val/rel_residual", "test/loss", "test/rel_residual", "test/L_p",
+              "test/L_d") if k in metrics}
+    logger.log_hyperparams(hp, metrics=final)
+    logger.finalize("success")
+    out = {"hparams": hp, "metrics": metrics, "best_checkpoint": best,
+           "last_checkpoint": str(Path(ckpt_cb.dirpath) / "last.ckpt") if ckpt_cb else None}
+    (run_dir / "metrics.json").write_text(json.dumps(out, indent=2))
+    log.info("val/loss %.4g, test/rel_residual %s -> %s", metrics.get("val/loss", math.nan),
+             metrics.get("test/rel_residual"), run_dir)
+    return out
+
+
+@hydra.main(config_path=CONF_DIR, config_name="train", version_base="1.3")
+def _main(cfg: DictConfig):
+    run_dir = Path(cfg.run_dir)
+    multirun = HydraConfig.get().mode == RunMode.MULTIRUN
+    try:
+        out = train(cfg, run_dir)
+    except (TrainConfigError, DatasetError, FileNotFoundError, FloatingPointError) as e:
+        # bad input (or a NaN loss): one clear line; in a sweep, the others go on
+        log.error(str(e))
+        (run_dir / "FAILED").write_text(str(e) + "\n")
+        if multirun:
+            return math.inf
+        print(f"neuroflip: error: {e}", file=sys.stderr)
+        sys.exit(1 if isinstance(e, FloatingPointError) else 2)
+    except Exception:
+        if not multirun:
+            raise
+        log.error("run failed:\n%s", traceback.format_exc())
+        (run_dir / "FAILED").write_text(traceback.format_exc())
+        return math.inf
+    return out["metrics"].get("val/loss", math.inf)
+
+
+def main():
+    _main()
+
+
+if __name__ == "__main__":
+    main()

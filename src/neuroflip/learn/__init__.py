@@ -1,0 +1,1 @@
+"""The learned pressure solver: features, datasets, network, training, in-the-loop solver."""

@@ -1,0 +1,152 @@
+"""Frame-batched data: one batch is one whole frame (or a few), so that L_d sees the
+network's prediction at every neighbour. Frames are read lazily from the HDF5
+records (one open handle per file per worker process); only the index of
+(simulation, frame) pairs lives in memory, so datasets larger than memory stream.
+"""
+
+from __future__ import annotations
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from neuroflip.io.dataset import DatasetError, FrameReader, list_sims
+from neuroflip.learn.features import NEEDS, VARIANTS, build_features, check_variant
+from neuroflip.learn.operator import frame_system
+
+
+def frame_sample(variant, arrays, attrs):
+    """Features, target and operator of one frame record (numpy arrays)."""
+    cells, nbr, diag, d_hat = frame_system(arrays["flags"], arrays["div"], attrs["border"])
+    x = build_features(variant, cells, arrays)
+    p = arrays["p"][cells[:, 0], cells[:, 1], cells[:, 2]]
+    return {"x": x, "p": p.astype(np.float32), "div": d_hat.astype(np.float32),
+            "nbr": nbr.astype(np.int64), "diag": diag.astype(np.float32)}
+
+
+class FrameDataset(Dataset):
+    """Frames of the given simulations; item = one frame's sample dict."""
+
+    def __init__(self, sims, variant):
+        check_variant(variant)
+        self.variant = variant
+        self.items = [(s, f) for s in sims for f in s.frames]
+        self.fields = tuple(dict.fromkeys(NEEDS[variant] + ("p",)))
+        self.reader = FrameReader()
+
+    def __len__(self):
+        return len(self.items)
+
+    def __getitem__(self, i):
+        sim, fr = self.items[i]
+        arrays, attrs = self.reader.read(sim, fr, self.fields)
+        out = frame_sample(self.variant, arrays, attrs)
+        out["name"] = f"{sim.name}/{fr}"
+        return out
+
+
+def collate_frames(samples):
+    """Concatenate frames; neighbour indices are shifted, -1 stays -1."""
+    offs = np.cumsum([0] + [len(s["p"]) for s in samples])
+    nbr = []
+    for s, o in zip(samples, offs):
+        n = s["nbr"].copy()
+        n[n >= 0] += o
+        nbr.append(n)
+    frame = np.concatenate([np.full(len(s["p"]), k, np.int64) for k, s in enumerate(samples)])
+    return {
+        "x": torch.from_numpy(np.concatenate([s["x"] for s in samples])),
+        "p": torch.from_numpy(np.concatenate([s["p"] for s in samples])),
+        "div": torch.from_numpy(np.concatenate([s["div"] for s in samples])),
+        "nbr": torch.from_numpy(np.concatenate(nbr)),
+        "diag": torch.from_numpy(np.concatenate([s["diag"] for s in samples])),
+        "frame": torch.from_numpy(frame),
+        "names": [s["name"] for s in samples],
+    }
+
+
+def feature_statistics(dataset, max_frames=200):
+    """Per-feature mean and std (and the target's std) over up to max_frames training
+    frames spread evenly through the split."""
+    n = len(dataset)
+    idx = np.unique(np.linspace(0, n - 1, min(n, max_frames)).astype(int)) if n else []
+    s1 = s2 = None
+    cnt = 0
+    p2 = 0.0
+    for i in idx:
+        item = dataset[i]
+        x = item["x"].astype(np.float64)
+        p = item["p"].astype(np.float64)
+        if not (np.isfinite(x).all() and np.isfinite(p).all()):
+            raise FloatingPointError(f"non-finite features or target in training frame "
+                                     f"{item['name']}")
+        s1 = x.sum(0) if s1 is None else s1 + x.sum(0)
+        s2 = (x * x).sum(0) if s2 is None else s2 + (x * x).sum(0)
+        p2 += float((p * p).sum())
+        cnt += len(x)
+    if not cnt:
+        raise DatasetError("the training split has no FLUID-cell samples")
+    mean = s1 / cnt
+    std = np.sqrt(np.maximum(s2 / cnt - mean * mean, 0.0))
+    std[std < 1e-8] = 1.0  # constant features (e.g. no SOLID neighbour anywhere) pass through
+    return (mean.astype(np.float32), std.astype(np.float32),
+            float(np.sqrt(p2 / cnt)) or 1.0)
+
+
+class FrameDataModule(L.LightningDataModule):
+    def __init__(self, path, variant, batch_frames=1, num_workers=0, stats_frames=200,
+                 shuffle=True):
+        super().__init__()
+        check_variant(variant)
+        self.path, self.variant = path, variant
+        self.batch_frames, self.num_workers = int(batch_frames), int(num_workers)
+        self.stats_frames, self.shuffle = int(stats_frames), bool(shuffle)
+        self.splits = None
+        self.stats = None
+
+    def setup(self, stage=None):
+        if self.splits is not None:
+            return
+        sims = list_sims(self.path)
+        if not sims:
+            raise DatasetError(f"{self.path}: no simulations")
+        self._check_fields(sims[0])
+        self.splits = {k: FrameDataset([s for s in sims if s.split == k], self.variant)
+                       for k in ("train", "val", "test")}
+        if not len(self.splits["train"]):
+            raise DatasetError(f"{self.path}: no training frames (splits are "
+                               f"{sorted({s.split for s in sims})})")
+        self.stats = feature_statistics(self.splits["train"], self.stats_frames)
+
+    def _check_fields(self, sim):
+        need = set(NEEDS[self.variant]) | {"p"}
+        reader = FrameReader()
+        try:
+            g = reader._file(str(sim.path))["frames"][sim.frames[0]]
+            have = set(g.keys())
+        finally:
+            reader.close()
+        missing = sorted(need - have)
+        if missing:
+            raise DatasetError(f"{sim.path} (simulation {sim.name}) lacks field(s) {missing} that "
+                               f"features={self.variant} needs")
+
+    def _loader(self, split, shuffle):
+        ds = self.splits[split]
+        return DataLoader(ds, batch_size=self.batch_frames, shuffle=shuffle and len(ds) > 1,
+                          collate_fn=collate_frames, num_workers=self.num_workers,
+                          persistent_workers=self.num_workers > 0)
+
+    def train_dataloader(self):
+        return self._loader("train", self.shuffle)
+
+    def val_dataloader(self):
+        return self._loader("val", False)
+
+    def test_dataloader(self):
+        return self._loader("test", False)
+
+    @property
+    def dim(self):
+        return VARIANTS[self.variant]

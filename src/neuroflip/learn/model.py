@@ -1,0 +1,126 @@
+"""The per-cell MLP and the LightningModule that trains it with L_p + w * L_d."""
+
+from __future__ import annotations
+
+import lightning as L
+import torch
+from torch import nn
+
+from neuroflip.learn.features import VARIANTS, check_variant
+from neuroflip.learn.operator import apply_L
+
+ACTIVATIONS = {"relu": nn.ReLU, "linear": nn.Identity, "tanh": nn.Tanh, "gelu": nn.GELU,
+               "silu": nn.SiLU, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU}
+
+
+class PressureMLP(nn.Module):
+    """input = feature dim, ``layers`` hidden layers of ``width_mult`` x input, 1 output.
+
+    Carries its own normalisation (feature mean/std from the training split, target
+    scale), so a checkpoint is all the in-the-loop solver needs. Output: p_hat.
+    """
+
+    def __init__(self, dim, activation="relu", layers=4, width_mult=2, feat_mean=None,
+                 feat_std=None, p_scale=1.0):
+        super().__init__()
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"model.activation={activation!r}: one of {sorted(ACTIVATIONS)}")
+        width = int(width_mult * dim)
+        mods, d = [], dim
+        for _ in range(layers):
+            mods += [nn.Linear(d, width), ACTIVATIONS[activation]()]
+            d = width
+        mods.append(nn.Linear(d, 1))
+        self.net = nn.Sequential(*mods)
+        mean = torch.zeros(dim) if feat_mean is None else torch.as_tensor(feat_mean).float()
+        std = torch.ones(dim) if feat_std is None else torch.as_tensor(feat_std).float()
+        self.register_buffer("feat_mean", mean)
+        self.register_buffer("feat_std", std)
+        self.register_buffer("p_scale", torch.tensor(float(p_scale)))
+
+    def forward(self, x):
+        return self.net((x - self.feat_mean) / self.feat_std).squeeze(-1) * self.p_scale
+
+
+def n_parameters(module):
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
+
+
+def frame_losses(pred, batch):
+    """Per-cell L_p, L_d and per-frame relative residual of the predicted pressure."""
+    lp = (batch["p"] - pred) ** 2
+    r = batch["div"] - apply_L(pred, batch["nbr"], batch["diag"])
+    ld = r ** 2
+    nf = int(batch["frame"].max()) + 1
+    rr = torch.zeros(nf, dtype=pred.dtype).index_add_(0, batch["frame"], ld.detach())
+    dd = torch.zeros(nf, dtype=pred.dtype).index_add_(0, batch["frame"], batch["div"] ** 2)
+    rel = torch.sqrt(rr / dd.clamp(min=1e-30))
+    return lp, ld, rel
+
+
+class PressureModule(L.LightningModule):
+    """loss = mean over FLUID cells of L_p + w * L_d (the paper's Eq. 9, as a mean)."""
+
+    def __init__(self, features="beta2", activation="relu", layers=4, width_mult=2, w=1.0,
+                 lr=1e-3, weight_decay=0.0, feat_mean=None, feat_std=None, p_scale=1.0):
+        super().__init__()
+        check_variant(features)
+        self.save_hyperparameters(ignore=["feat_mean", "feat_std", "p_scale"])
+        self.net = PressureMLP(VARIANTS[features], activation, layers, width_mult, feat_mean,
+                               feat_std, p_scale)
+
+    def forward(self, x):
+        return self.net(x)
+
+    def model_step(self, batch, stage):
+        pred = self(batch["x"])
+        lp, ld, rel = frame_losses(pred, batch)
+        l_p, l_d = lp.mean(), ld.mean()
+        loss = l_p + self.hparams.w * l_d
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"{stage} loss is {loss.item()} on frame(s) "
+                                     f"{', '.join(batch['names'])}")
+        bs = len(batch["names"])
+        on_step = stage == "train"
+        self.log(f"{stage}/L_p", l_p, on_step=on_step, on_epoch=True, batch_size=bs)
+        self.log(f"{stage}/L_d", l_d, on_step=on_step, on_epoch=True, batch_size=bs)
+        self.log(f"{stage}/loss", loss, on_step=on_step, on_epoch=True, prog_bar=True,
+                 batch_size=bs)
+        self.log(f"{stage}/rel_residual", rel.mean(), on_step=False, on_epoch=True,
+                 prog_bar=stage != "train", batch_size=bs)
+        return loss
+
+    def training_step(self, batch, _):
+        return self.model_step(batch, "train")
+
+    def validation_step(self, batch, _):
+        return self.model_step(batch, "val")
+
+    def test_step(self, batch, _):
+        return self.model_step(batch, "test")
+
+    def configure_optimizers(self):
+        return torch.optim.Adam(self.parameters(), lr=self.hparams.lr,
+                                weight_decay=self.hparams.weight_decay)
+
+
+def load_pressure_module(path, map_location="cpu") -> PressureModule:
+    """A trained module from a checkpoint; clear errors for missing or corrupt files."""
+    import os
+
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"checkpoint {path}: no such file")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=False)
+        hp = ckpt["hyper_parameters"]
+        m = PressureModule(**{k: v for k, v in hp.items() if k in (
+            "features", "activation", "layers", "width_mult", "w", "lr", "weight_decay")})
+        m.load_state_dict(ckpt["state_dict"])
+    except Exception as e:  # torch raises many types for a damaged file
+        raise ValueError(f"checkpoint {path}: unreadable ({type(e).__name__}: {e})") from None
+    m.eval()
+    return m
+
+
+__all__ = ["PressureMLP", "PressureModule", "n_parameters", "frame_losses",
+           "load_pressure_module", "ACTIVATIONS"]

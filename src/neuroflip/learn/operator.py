@@ -1,0 +1,28 @@
+"""DESIGN.md's discrete operator on FLUID cells, for L_d and residuals in torch.
+
+L p_c = sum over FLUID neighbours of p_n - k_c p_c, where k_c counts non-SOLID
+neighbours (AIR ones hold p = 0, the free-surface condition; SOLID ones are
+Neumann and drop out). The neighbour table and k_c come from the simulator's
+own assembly of the frame record, so training and simulation share one operator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from neuroflip.sim.poisson import assemble_from_divergence
+
+
+def frame_system(flags, div, border):
+    """The frame's system: cells (n, 3), neighbour table (n, 6; -1 = not FLUID),
+    k_c (n,), d_hat (n,)."""
+    s = assemble_from_divergence(np.asarray(flags), np.asarray(div), np.asarray(border))
+    return s.cells, s.nbr, s.diag, s.d_hat
+
+
+def apply_L(p, nbr, diag):
+    """L p for a batch of cells: p (n,), nbr (n, 6) long with -1, diag (n,)."""
+    valid = nbr >= 0
+    gathered = torch.where(valid, p[nbr.clamp(min=0)], torch.zeros((), dtype=p.dtype))
+    return gathered.sum(dim=1) - diag * p
