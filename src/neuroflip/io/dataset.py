@@ -206,6 +206,9 @@ class FrameReader:
         self._handles = {}
         self._pid = os.getpid()
 
+    def __getstate__(self):  # handles never travel to another process
+        return {"_handles": {}, "_pid": None}
+
     def _file(self, path):
         if os.getpid() != self._pid:  # forked: never share HDF5 handles across processes
             self._handles = {}

@@ -94,6 +94,14 @@ def feature_statistics(dataset, max_frames=200):
             float(np.sqrt(p2 / cnt)) or 1.0)
 
 
+def _single_threaded_worker(_):
+    """Loader workers share the machine with the training process: one thread each."""
+    import numba
+
+    numba.set_num_threads(1)
+    torch.set_num_threads(1)
+
+
 class FrameDataModule(L.LightningDataModule):
     def __init__(self, path, variant, batch_frames=1, num_workers=0, stats_frames=200,
                  shuffle=True):
@@ -134,9 +142,13 @@ class FrameDataModule(L.LightningDataModule):
 
     def _loader(self, split, shuffle):
         ds = self.splits[split]
+        # spawn, not fork: the numba kernels of the operator use OpenMP, which a forked
+        # child may not touch (GNU OpenMP terminates it)
+        ctx = "spawn" if self.num_workers > 0 else None
         return DataLoader(ds, batch_size=self.batch_frames, shuffle=shuffle and len(ds) > 1,
                           collate_fn=collate_frames, num_workers=self.num_workers,
-                          persistent_workers=self.num_workers > 0)
+                          persistent_workers=self.num_workers > 0, multiprocessing_context=ctx,
+                          worker_init_fn=_single_threaded_worker if ctx else None)
 
     def train_dataloader(self):
         return self._loader("train", self.shuffle)

@@ -17,6 +17,7 @@ of cells outside the grid.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 
 from neuroflip.sim.grid import SOLID
 
@@ -25,7 +26,6 @@ VARIANTS = {"beta": 19, "beta1": 30, "beta2": 28}
 NEEDS = {"beta": ("flags", "p_prev", "div"),
          "beta1": ("flags", "p_prev", "div", "phi", "u_star"),
          "beta2": ("flags", "p_prev", "div", "phi", "u_star", "u_prev")}
-_OFF = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]])
 
 
 def feature_names(variant):
@@ -45,37 +45,61 @@ def check_variant(variant):
         raise ValueError(f"features={variant!r}: one of {sorted(VARIANTS)}")
 
 
+@njit(parallel=True, cache=True)
+def _features(code, cells, flags, p_prev, div, phi, u_star, u_prev, out):
+    nx, ny, nz = flags.shape
+    for c in prange(cells.shape[0]):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        out[c, 0] = p_prev[i, j, k]
+        for d in range(6):
+            a = i + (d == 1) - (d == 0)
+            b = j + (d == 3) - (d == 2)
+            e = k + (d == 5) - (d == 4)
+            inside = 0 <= a < nx and 0 <= b < ny and 0 <= e < nz
+            if inside:
+                out[c, 1 + 3 * d] = p_prev[a, b, e]
+                out[c, 2 + 3 * d] = div[a, b, e]
+                out[c, 3 + 3 * d] = 1.0 if flags[a, b, e] == SOLID else 0.0
+            else:  # beyond the crop: SOLID
+                out[c, 1 + 3 * d] = 0.0
+                out[c, 2 + 3 * d] = 0.0
+                out[c, 3 + 3 * d] = 1.0
+            if code > 0:
+                out[c, 21 + d] = phi[min(max(a, 0), nx - 1), min(max(b, 0), ny - 1),
+                                     min(max(e, 0), nz - 1)]
+        if code == 0:
+            continue
+        out[c, 19] = div[i, j, k]
+        out[c, 20] = phi[i, j, k]
+        if code == 1:
+            out[c, 27] = u_star[0, i, j, k]
+            out[c, 28] = u_star[1, i, j, k]
+            out[c, 29] = u_star[2, i, j, k]
+        else:
+            s2 = u_star[0, i, j, k] ** 2 + u_star[1, i, j, k] ** 2 + u_star[2, i, j, k] ** 2
+            p2 = u_prev[0, i, j, k] ** 2 + u_prev[1, i, j, k] ** 2 + u_prev[2, i, j, k] ** 2
+            out[c, 27] = s2 - p2
+
+
+_CODES = {"beta": 0, "beta1": 1, "beta2": 2}
+_EMPTY3 = np.zeros((1, 1, 1), np.float32)
+_EMPTY4 = np.zeros((3, 1, 1, 1), np.float32)
+
+
+def _f32(a, empty):
+    return empty if a is None else np.ascontiguousarray(a, dtype=np.float32)
+
+
 def build_features(variant, cells, fields):
-    """float32 (n, dim) features of the cells (n, 3) (crop coordinates) from crop fields."""
+    """float32 (n, dim) features of the cells (n, 3) (crop coordinates) from crop fields
+    (``flags``, ``p_prev``, ``div``, and ``phi``, ``u_star``, ``u_prev`` as the variant needs)."""
     check_variant(variant)
-    flags = fields["flags"]
-    pad = 1
-    flags_p = np.pad(flags, pad, constant_values=SOLID)
-    p_prev = np.pad(np.asarray(fields["p_prev"], np.float32), pad)
-    div = np.pad(np.asarray(fields["div"], np.float32), pad)
-    c = np.asarray(cells, np.int64) + pad
-    n = c.shape[0]
-    dim = VARIANTS[variant]
-    out = np.empty((n, dim), np.float32)
-    ci, cj, ck = c[:, 0], c[:, 1], c[:, 2]
-    out[:, 0] = p_prev[ci, cj, ck]
-    for d, (a, b, e) in enumerate(_OFF):
-        ni, nj, nk = ci + a, cj + b, ck + e
-        out[:, 1 + 3 * d] = p_prev[ni, nj, nk]
-        out[:, 2 + 3 * d] = div[ni, nj, nk]
-        out[:, 3 + 3 * d] = flags_p[ni, nj, nk] == SOLID
-    if variant == "beta":
-        return out
-    phi = np.pad(np.asarray(fields["phi"], np.float32), pad, mode="edge")
-    out[:, 19] = div[ci, cj, ck]
-    out[:, 20] = phi[ci, cj, ck]
-    for d, (a, b, e) in enumerate(_OFF):
-        out[:, 21 + d] = phi[ci + a, cj + b, ck + e]
-    us = np.asarray(fields["u_star"], np.float32)
-    ui, uj, uk = ci - pad, cj - pad, ck - pad
-    if variant == "beta1":
-        out[:, 27:30] = us[:, ui, uj, uk].T
-        return out
-    up = np.asarray(fields["u_prev"], np.float32)
-    out[:, 27] = (us[:, ui, uj, uk] ** 2).sum(axis=0) - (up[:, ui, uj, uk] ** 2).sum(axis=0)
+    code = _CODES[variant]
+    out = np.empty((len(cells), VARIANTS[variant]), np.float32)
+    _features(code, np.ascontiguousarray(cells, dtype=np.int64),
+              np.ascontiguousarray(fields["flags"], dtype=np.uint8),
+              _f32(fields["p_prev"], _EMPTY3), _f32(fields["div"], _EMPTY3),
+              _f32(fields.get("phi") if code else None, _EMPTY3),
+              _f32(fields.get("u_star") if code else None, _EMPTY4),
+              _f32(fields.get("u_prev") if code == 2 else None, _EMPTY4), out)
     return out

@@ -11,14 +11,15 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from neuroflip.sim.poisson import assemble_from_divergence
+from neuroflip.sim.poisson import operator_tables
 
 
 def frame_system(flags, div, border):
     """The frame's system: cells (n, 3), neighbour table (n, 6; -1 = not FLUID),
     k_c (n,), d_hat (n,)."""
-    s = assemble_from_divergence(np.asarray(flags), np.asarray(div), np.asarray(border))
-    return s.cells, s.nbr, s.diag, s.d_hat
+    cells, nbr, diag, _, _ = operator_tables(np.ascontiguousarray(flags), np.asarray(border))
+    d = np.asarray(div)[cells[:, 0], cells[:, 1], cells[:, 2]]
+    return cells, nbr, diag, d
 
 
 def apply_L(p, nbr, diag):

@@ -325,9 +325,10 @@ def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho) -> PoissonSystem:
                          counts, dt, dx, rho)
 
 
-def assemble_from_divergence(flags, d_hat_grid, open_mask, dt=1.0, dx=1.0, rho=1.0):
-    """The system of a stored frame record: FLUID cells of ``flags`` with their stored
-    d_hat; beyond the array's sides lies AIR where ``open_mask`` says so, else SOLID."""
+def operator_tables(flags, open_mask):
+    """FLUID cells (n, 3) of an array of flags in C order, their FLUID neighbours (n, 6;
+    -1 where not FLUID) and k_c; beyond the array's sides lies AIR where ``open_mask``
+    says so, else SOLID. The part of ``assemble`` a stored frame needs."""
     lo = np.zeros(3, np.int64)
     hi = np.array(flags.shape, np.int64)
     index = np.empty(flags.shape, np.int32)
@@ -337,6 +338,15 @@ def assemble_from_divergence(flags, d_hat_grid, open_mask, dt=1.0, dx=1.0, rho=1
     diag = np.empty(n)
     touches_air = np.empty(n, np.bool_)
     _neighbours(flags, cells, index, lo, np.asarray(open_mask, np.uint8), nbr, diag, touches_air)
+    return cells, nbr, diag, index, touches_air
+
+
+def assemble_from_divergence(flags, d_hat_grid, open_mask, dt=1.0, dx=1.0, rho=1.0):
+    """The system of a stored frame record: FLUID cells of ``flags`` with their stored
+    d_hat; beyond the array's sides lies AIR where ``open_mask`` says so, else SOLID."""
+    cells, nbr, diag, index, touches_air = operator_tables(flags, open_mask)
+    lo = np.zeros(3, np.int64)
+    hi = np.array(flags.shape, np.int64)
     label, has_air = _components(nbr, touches_air)
     singular = ~has_air
     counts = np.bincount(label, minlength=singular.shape[0]).astype(np.float64)
