@@ -6,7 +6,8 @@ import pytest
 
 from neuroflip.apps.common import CONF_DIR, build_simulation
 
-SCENES = sorted(os.path.basename(p)[:-5] for p in glob.glob(os.path.join(CONF_DIR, "scene", "*.yaml")))
+SCENES = sorted(os.path.basename(p)[:-5]
+                for p in glob.glob(os.path.join(CONF_DIR, "scene", "*.yaml")))
 REQUIRED = {"dam_break", "dam_obstacles", "drop", "ball_hits_surface", "two_balls", "three_boards",
             "dam_mesh", "pour_steps", "flood_city", "reciprocating_tank", "hydrostatic", "sloshing"}
 

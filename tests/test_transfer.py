@@ -32,7 +32,7 @@ def test_p2g_conserves_mass_and_momentum():
     # the averaged face velocities carry the same momentum: sum_f m_f u_f = sum_p v_p
     out = _outputs(shape)
     transfer.p2g_serial(pos, vel, dx, shape, lo, hi, out)
-    for comp, (s, w) in enumerate(((su, wu), (sv, wv), (sw, ww))):
+    for comp, w in enumerate((wu, wv, ww)):
         assert np.isclose((out[comp] * w[0]).sum(), vel[:, comp].sum(), atol=1e-9)
 
 

@@ -1,7 +1,8 @@
 model_checkpoint:
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${run_dir}/checkpoints
-  filename: "best-{epoch:03d}"
+  filename: "best-epoch{epoch:03d}"   # no "=" in the name: paths stay Hydra-override safe
+  auto_insert_metric_name: false
   monitor: val/loss
   mode: min
   save_last: true

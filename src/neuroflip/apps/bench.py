@@ -15,7 +15,6 @@ from pathlib import Path
 
 import hydra
 import numba
-import numpy as np
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
@@ -90,18 +89,16 @@ def compare_peers(systems, tol, repeats):
         A = sp.csr_matrix((data, idx, ptr), shape=(s.n, s.n))
         b = -s.d_hat
         ms_ours, r = _timed(lambda s=s: ours.solve(s), repeats)
-        it_sc = [0]
-
         def scipy_cg(A=A, b=b):
-            it_sc[0] = 0
+            count = [0]
 
             def cb(_):
-                it_sc[0] += 1
+                count[0] += 1
 
             x, _info = spla.cg(A, b, rtol=tol, atol=0.0, maxiter=20000, callback=cb)
-            return x
+            return x, count[0]
 
-        ms_sc, x_sc = _timed(scipy_cg, repeats)
+        ms_sc, (x_sc, it_sc) = _timed(scipy_cg, repeats)
 
         def amg(A=A, b=b):
             ml = pyamg.smoothed_aggregation_solver(A, symmetry="symmetric")
@@ -113,7 +110,7 @@ def compare_peers(systems, tol, repeats):
         out.append({
             "unknowns": s.n,
             "ours_ms": ms_ours, "ours_iters": r.iterations, "ours_residual": r.residual,
-            "scipy_cg_ms": ms_sc, "scipy_cg_iters": it_sc[0],
+            "scipy_cg_ms": ms_sc, "scipy_cg_iters": it_sc,
             "scipy_cg_residual": s.relative_residual(x_sc),
             "pyamg_ms": ms_amg, "pyamg_iters": it_amg,
             "pyamg_residual": s.relative_residual(x_amg),
@@ -168,7 +165,8 @@ def print_entry(R, e, tmax, t1):
               f"({p['scipy_cg_iters']} it) | pyamg SA-CG setup+solve {p['pyamg_ms']:.2f} ms "
               f"({p['pyamg_iters']} it)")
     if e["peers"]:
-        print(f"   MIC(0)-PCG speedup: {e['speedup_vs_scipy_cg']:.2f}x vs scipy CG (target >= 1.5), "
+        print(f"   MIC(0)-PCG speedup: {e['speedup_vs_scipy_cg']:.2f}x vs scipy CG "
+              "(target >= 1.5), "
               f"{e['speedup_vs_pyamg']:.2f}x vs pyamg (target >= 2)")
     if t1 != tmax:
         print(f"   particle stages {e['threads'][str(t1)]['particle_stages_ms']:.2f} ms "

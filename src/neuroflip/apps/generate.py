@@ -196,7 +196,7 @@ def _main(cfg: DictConfig):
         numba.set_num_threads(int(cfg.threads))
     try:
         generate(cfg, run_dir)
-    except (ConfigError,) as e:
+    except ConfigError as e:
         exit_bad_config(e)
     except SimulationError as e:
         print(f"neuroflip: simulation failed: {e}", file=sys.stderr)

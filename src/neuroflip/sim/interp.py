@@ -51,3 +51,14 @@ def sample_velocity(u, v, w, x, y, z, inv_dx):
         sample(v, x, y, z, inv_dx, 0.5, 0.0, 0.5),
         sample(w, x, y, z, inv_dx, 0.5, 0.5, 0.0),
     )
+
+
+@njit(inline="always", cache=True)
+def gradient(field, x, y, z, inv_dx, h):
+    """Central-difference gradient (unnormalised, times 2h) of a cell-centred field."""
+    return (sample(field, x + h, y, z, inv_dx, 0.5, 0.5, 0.5)
+            - sample(field, x - h, y, z, inv_dx, 0.5, 0.5, 0.5),
+            sample(field, x, y + h, z, inv_dx, 0.5, 0.5, 0.5)
+            - sample(field, x, y - h, z, inv_dx, 0.5, 0.5, 0.5),
+            sample(field, x, y, z + h, inv_dx, 0.5, 0.5, 0.5)
+            - sample(field, x, y, z - h, inv_dx, 0.5, 0.5, 0.5))

@@ -97,7 +97,7 @@ def _seed_from_indicator(ind, lo, hi, band, dist, frozen, sign):
                         c -= 1
                     else:
                         c += 1
-                    if a < lo[0] or a >= hi[0] or b < lo[1] or b >= hi[1] or c < lo[2] or c >= hi[2]:
+                    if not (lo[0] <= a < hi[0] and lo[1] <= b < hi[1] and lo[2] <= c < hi[2]):
                         continue
                     if (ind[a, b, c] > 0.0) != (s > 0.0):
                         near = True

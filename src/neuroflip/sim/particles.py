@@ -4,7 +4,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from neuroflip.sim.interp import sample, sample_velocity
+from neuroflip.sim.interp import gradient, sample, sample_velocity
 
 
 def seed_particles(liquid_mask_fn, solid, dx, rng):
@@ -73,9 +73,7 @@ def push_out_of_solids(pos, solid_sdf, dx, extent):
             d = sample(solid_sdf, x, y, z, inv_dx, 0.5, 0.5, 0.5)
             if d >= margin:
                 break
-            gx = sample(solid_sdf, x + h, y, z, inv_dx, .5, .5, .5) - sample(solid_sdf, x - h, y, z, inv_dx, .5, .5, .5)
-            gy = sample(solid_sdf, x, y + h, z, inv_dx, .5, .5, .5) - sample(solid_sdf, x, y - h, z, inv_dx, .5, .5, .5)
-            gz = sample(solid_sdf, x, y, z + h, inv_dx, .5, .5, .5) - sample(solid_sdf, x, y, z - h, inv_dx, .5, .5, .5)
+            gx, gy, gz = gradient(solid_sdf, x, y, z, inv_dx, h)
             g = np.sqrt(gx * gx + gy * gy + gz * gz)
             if g < 1e-12:
                 break

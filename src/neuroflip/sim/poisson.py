@@ -243,6 +243,7 @@ class PoissonSystem:
     dx: float
     rho: float
     extras: dict = field(default_factory=dict)
+    frame: int = 0  # frames completed before this step (the NN solver's warm-up counts them)
 
     @property
     def n(self) -> int:

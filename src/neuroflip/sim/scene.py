@@ -51,7 +51,8 @@ class SceneSpec:
             size = tuple(float(s) for s in size)
             assert len(size) == 3 and all(s > 0 and np.isfinite(s) for s in size)
         except (TypeError, ValueError, AssertionError):
-            raise ConfigError(f"{prefix}.size", d.get("size"), "three lengths > 0 in metres") from None
+            raise ConfigError(f"{prefix}.size", d.get("size"),
+                              "three lengths > 0 in metres") from None
         res = num("resolution", int, 8, strict=False)
         grid_shape = Grid(size, res).shape
         if min(grid_shape) < 2:

@@ -54,7 +54,8 @@ def _heights(shape, where, load_array):
         try:
             h = np.asarray(shape["heights"], dtype=np.float64)
         except (TypeError, ValueError):
-            raise ConfigError(f"{where}.heights", shape["heights"], "a 2-D list of numbers") from None
+            raise ConfigError(f"{where}.heights", shape["heights"],
+                              "a 2-D list of numbers") from None
     elif "file" in shape:
         h = np.asarray(load_array(shape["file"], f"{where}.file"), dtype=np.float64)
     else:
@@ -84,7 +85,8 @@ def parse_shape(shape, where, extent, kinds, loaders):
         out.update(center=c, radius=r)
         bb = (c - r, c + r)
     elif kind == "cylinder":
-        c, r, h = _vec(shape, "center", where), _num(shape, "radius", where), _num(shape, "height", where)
+        c, r = _vec(shape, "center", where), _num(shape, "radius", where)
+        h = _num(shape, "height", where)
         axis = shape.get("axis", "y")
         if axis not in AXES:
             raise ConfigError(f"{where}.axis", axis, "one of x, y, z")

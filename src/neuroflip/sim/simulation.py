@@ -141,6 +141,7 @@ class Simulation:
     def _build_system(self, dt, u_old):
         s = poisson.assemble(self.flags, self.lo, self.hi, self.open_mask, *self.u, dt,
                              self.dx, self.params.rho)
+        s.frame = self.frame
         # extras are crops to the active box, which holds every FLUID cell and its
         # neighbours (but at the grid's own sides, beyond which lies SOLID or AIR)
         need = self.capture
@@ -258,6 +259,7 @@ class Simulation:
         solve_ms = 0.0
         iters = 0
         residual = 0.0
+        fallbacks = 0
         substeps = 0
         dt = 0.0
         while t_end - self.time > 1e-9 * max(1.0, t_end):
@@ -274,11 +276,12 @@ class Simulation:
             solve_ms += result.ms
             iters += result.iterations
             residual = max(residual, result.residual)
+            fallbacks += int(result.fallback)
         self.frame += 1
         self.time = t_end
         row = self.metrics()
         row.update(frame=self.frame, substeps=substeps, dt=dt, solver_iters=iters,
-                   solver_residual=residual, solve_ms=solve_ms,
+                   solver_residual=residual, solve_ms=solve_ms, pcg_fallbacks=fallbacks,
                    step_ms=(time.perf_counter() - t0) * 1e3)
         return row
 
@@ -306,10 +309,10 @@ class Simulation:
             "solver_iters": 0, "solver_residual": 0.0, "solve_ms": 0.0, "step_ms": 0.0,
             "div_mean_abs": dmean, "div_max_abs": dmax, "volume": vol,
             "volume_ratio": vol / self.volume0 if self.volume0 > 0 else float("nan"),
-            "kinetic_energy": self.kinetic_energy(),
+            "kinetic_energy": self.kinetic_energy(), "pcg_fallbacks": 0,
         }
 
 
 METRIC_COLUMNS = ["frame", "time", "substeps", "dt", "fluid_cells", "particles", "solver",
                   "solver_iters", "solver_residual", "solve_ms", "step_ms", "div_mean_abs",
-                  "div_max_abs", "volume", "volume_ratio", "kinetic_energy"]
+                  "div_max_abs", "volume", "volume_ratio", "kinetic_energy", "pcg_fallbacks"]

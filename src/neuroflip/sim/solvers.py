@@ -27,6 +27,7 @@ class SolveResult:
     residual: float
     ms: float
     converged: bool = True
+    fallback: bool = False  # a learned solver handed this step to PCG
 
 
 class PressureSolver:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from neuroflip.sim.interp import sample
+from neuroflip.sim.interp import gradient, sample
 
 WATER = np.array([0.22, 0.47, 0.85])
 SOLIDC = np.array([0.78, 0.72, 0.62])
@@ -86,9 +86,7 @@ def _raycast(phi, sdf, has_solid, dx, extent, eye, fwd, right, up, fov, water, s
                     x, y, z = eye[0] + t * d[0], eye[1] + t * d[1], eye[2] + t * d[2]
                     e = 0.5 * dx
                     f = phi if hit == 1 else sdf
-                    nx = sample(f, x + e, y, z, inv_dx, .5, .5, .5) - sample(f, x - e, y, z, inv_dx, .5, .5, .5)
-                    ny = sample(f, x, y + e, z, inv_dx, .5, .5, .5) - sample(f, x, y - e, z, inv_dx, .5, .5, .5)
-                    nz = sample(f, x, y, z + e, inv_dx, .5, .5, .5) - sample(f, x, y, z - e, inv_dx, .5, .5, .5)
+                    nx, ny, nz = gradient(f, x, y, z, inv_dx, e)
                     nn = np.sqrt(nx * nx + ny * ny + nz * nz) + 1e-12
                     nx, ny, nz = nx / nn, ny / nn, nz / nn
                     lam = 0.35 + 0.65 * max(0.0, nx * lx + ny * ly + nz * lz)

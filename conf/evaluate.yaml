@@ -1,0 +1,29 @@
+# neuroflip-evaluate: one scene, several solvers, the same initial state; curves and renders.
+#   neuroflip-evaluate scene=ball_hits_surface 'solvers=[pcg,nn,w0:path/to/w0.ckpt]'
+defaults:
+  - scene: ball_hits_surface
+  - sim: default
+  - _self_
+
+solvers: [pcg, nn]     # pcg | jacobi | gauss_seidel | nn (the shipped network) | PATH.ckpt,
+                       # each optionally as LABEL:SPEC
+resolution: null
+frames: null
+render_frames: []      # frames rendered for every solver (and put side by side)
+render_width: 360
+render_height: 240
+nn:                    # options of every network solver (see conf/solver/nn.yaml)
+  warmup_frames: 8
+  max_residual: 10.0
+  fallback: error
+  device: cpu
+  threads: null
+tensorboard: true
+threads: null
+progress: true
+
+hydra:
+  run:
+    dir: outputs/evaluate/${scene.name}/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

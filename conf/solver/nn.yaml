@@ -1,0 +1,9 @@
+# The network in the loop (the paper's Algorithm 2). checkpoint: null = the shipped network.
+name: nn
+checkpoint: null
+warmup_frames: 8      # K: the first frames are solved by PCG to initialise pressure
+device: cpu           # cuda when a GPU is present
+threads: null         # torch threads; null = torch's default
+max_residual: 10.0    # a prediction with a larger relative residual (or NaN) is a failure...
+fallback: error       # ...that stops the run (error) or is re-solved by PCG and counted (pcg)
+pcg_tol: 1.0e-5

@@ -1,0 +1,105 @@
+"""The network in the loop: the paper's Algorithm 2 behind the simulator's solver interface.
+
+The first ``warmup_frames`` frames (K = 8) are solved by PCG to initialise the
+pressure; after that every step builds the features of every FLUID cell with
+the same kernel as training, runs one batched forward pass and hands p_hat
+back. The relative residual of the prediction is measured (one stencil pass):
+a NaN/inf, or a residual above ``max_residual``, stops the run with the frame
+named, or (``fallback: pcg``) that step is re-solved by PCG and counted.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from neuroflip.learn.features import NEEDS, build_features
+from neuroflip.learn.model import load_pressure_module
+from neuroflip.sim.errors import ConfigError, SimulationError
+from neuroflip.sim.solvers import PCGSolver, PressureSolver, SolveResult
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "nn_default.ckpt"
+
+
+class NNSolver(PressureSolver):
+    name = "nn"
+    needs = frozenset({"p_prev", "phi", "u_star", "u_prev"})
+
+    def __init__(self, checkpoint=None, warmup_frames=8, device="cpu", threads=None,
+                 max_residual=10.0, fallback="error", pcg_tol=1e-5, features=None,
+                 warm_start=False):
+        path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            raise ConfigError("solver.device", device, "cpu (no CUDA device is visible)")
+        try:
+            self.module = load_pressure_module(str(path), map_location=device)
+        except FileNotFoundError:
+            raise ConfigError("solver.checkpoint", str(path), "an existing checkpoint file") \
+                from None
+        except ValueError as e:
+            raise ConfigError("solver.checkpoint", str(path), f"a readable checkpoint ({e})") \
+                from None
+        self.variant = self.module.hparams.features
+        if features is not None and features != self.variant:
+            raise ConfigError("solver.features", features, f"the checkpoint's own variant "
+                              f"({self.variant}); {path} was trained with it")
+        if fallback not in ("error", "pcg"):
+            raise ConfigError("solver.fallback", fallback, "error or pcg")
+        self.net = self.module.net.to(device).eval()
+        self.device = device
+        self.checkpoint = str(path)
+        if threads:
+            torch.set_num_threads(int(threads))
+        self.warmup_frames = int(warmup_frames)
+        self.max_residual = float(max_residual)
+        self.fallback = fallback
+        self.pcg = PCGSolver(tol=pcg_tol)
+        self.fallbacks = 0
+        self.name = f"nn:{path.stem}" if checkpoint else "nn"
+        self.last_timing = {}
+
+    def predict(self, system) -> np.ndarray:
+        """p_hat per FLUID cell from one forward pass."""
+        t0 = time.perf_counter()
+        ex = system.extras
+        sl = tuple(slice(int(a), int(b)) for a, b in zip(system.lo, system.hi))
+        fields = {"flags": system.flags[sl], "p_prev": ex["p_prev"],
+                  "div": system.to_box(system.d_hat), "phi": ex.get("phi"),
+                  "u_star": ex.get("u_star"), "u_prev": ex.get("u_prev")}
+        missing = [f for f in NEEDS[self.variant] if fields.get(f) is None]
+        if missing:
+            raise RuntimeError(f"the system carries no {missing}: the simulator must build "
+                               f"{sorted(self.needs)} for the NN solver")
+        cells = system.cells - system.lo.astype(system.cells.dtype)
+        x = build_features(self.variant, cells, fields)
+        t1 = time.perf_counter()
+        with torch.inference_mode():
+            p = self.net(torch.from_numpy(x).to(self.device)).to("cpu", torch.float64).numpy()
+        t2 = time.perf_counter()
+        self.last_timing = {"features_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3,
+                            "cells": len(cells)}
+        return p
+
+    def _solve(self, system, x0):
+        if system.frame < self.warmup_frames:
+            return self.pcg._solve(system, x0)
+        p = self.predict(system)
+        res = system.relative_residual(p) if np.all(np.isfinite(p)) else np.inf
+        if np.isfinite(res) and res <= self.max_residual:
+            return p, 1, res, True
+        if self.fallback == "pcg":
+            self.fallbacks += 1
+            q, it, r, ok = self.pcg._solve(system, x0)
+            return q, it, r, ok
+        raise SimulationError(system.frame + 1, "pressure solve (nn)", res,
+                              f"the network's pressure has relative residual {res:.3g}, "
+                              f"beyond solver.max_residual={self.max_residual}")
+
+    def solve(self, system, x0=None) -> SolveResult:
+        before = self.fallbacks
+        r = super().solve(system, x0)
+        r.fallback = self.fallbacks > before
+        return r

@@ -1,0 +1,90 @@
+"""The network in the loop: one feature path, the shipped network, bad checkpoints."""
+
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from neuroflip.apps.common import build_simulation
+from neuroflip.learn.data import collate_frames, frame_sample
+from neuroflip.learn.model import load_pressure_module
+from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT, NNSolver
+from neuroflip.sim.errors import ConfigError, SimulationError
+from neuroflip.sim.simulation import RECORD_FIELDS
+
+EXE = shutil.which("neuroflip-simulate") or os.path.join(os.path.dirname(sys.executable),
+                                                          "neuroflip-simulate")
+
+
+def test_shipped_network_exists_and_loads():
+    assert DEFAULT_CHECKPOINT.is_file()
+    m = load_pressure_module(str(DEFAULT_CHECKPOINT))
+    assert m.hparams.features == "beta2"
+
+
+def test_in_the_loop_prediction_matches_the_lightning_module(compose_sim_cfg, tmp_path):
+    """The solver's features come from the live system; the module's from the frame record
+    the same step writes. One feature path: the predictions agree."""
+    solver = NNSolver(warmup_frames=2)
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver,
+                           capture=RECORD_FIELDS)
+    for _ in range(4):
+        row = sim.advance_frame()
+    assert row["solver_iters"] >= 1 and sim.last_result.iterations == 1  # a forward pass
+    p_loop = sim.last_result.p
+    # the same frame through the training path: record -> sample -> module
+    arrays, attrs = sim.frame_record()
+    batch = collate_frames([dict(frame_sample("beta2", arrays, attrs), name="f")])
+    module = load_pressure_module(str(DEFAULT_CHECKPOINT))
+    with torch.inference_mode():
+        p_module = module(batch["x"]).double().numpy()
+    np.testing.assert_allclose(p_loop, p_module, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(batch["p"].numpy(), p_loop, rtol=1e-5, atol=1e-7)
+
+
+def test_warmup_frames_use_pcg(compose_sim_cfg):
+    solver = NNSolver(warmup_frames=3)
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
+    rows = [sim.advance_frame() for _ in range(5)]
+    assert all(r["solver_residual"] <= 1e-5 for r in rows[:3])
+    assert all(r["solver_iters"] == r["substeps"] for r in rows[3:])  # one pass per step
+
+
+def test_blow_up_stops_with_the_frame_named_or_falls_back(compose_sim_cfg):
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"),
+                           solver=NNSolver(warmup_frames=1, max_residual=1e-9))
+    sim.advance_frame()
+    with pytest.raises(SimulationError, match="frame 2"):
+        sim.advance_frame()
+    solver = NNSolver(warmup_frames=1, max_residual=1e-9, fallback="pcg")
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
+    rows = [sim.advance_frame() for _ in range(3)]
+    assert rows[-1]["pcg_fallbacks"] >= 1 and rows[-1]["solver_residual"] <= 1e-5
+
+
+def test_bad_checkpoints_fail_before_the_simulation(tmp_path):
+    with pytest.raises(ConfigError, match="solver.checkpoint"):
+        NNSolver(checkpoint=tmp_path / "missing.ckpt")
+    bad = tmp_path / "bad.ckpt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="readable checkpoint"):
+        NNSolver(checkpoint=bad)
+    with pytest.raises(ConfigError, match="solver.features"):
+        NNSolver(features="beta1")
+
+
+def test_simulate_with_the_shipped_network_cli(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.run([EXE, "solver=nn", "resolution=16", "frames=12", "progress=false",
+                        "output.render_every=0", f"hydra.run.dir={out}"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    p = subprocess.run([EXE, "solver=nn", f"solver.checkpoint={tmp_path}/nope.ckpt",
+                        "resolution=16", "frames=2", f"hydra.run.dir={tmp_path / 'r2'}"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and "solver.checkpoint" in p.stderr
+    assert not (tmp_path / "r2" / "metrics.csv").exists()
