@@ -23,3 +23,23 @@ hydra:
     dir: outputs/bench/${now:%Y-%m-%d_%H-%M-%S}
   job:
     chdir: false
+
+table1:              # neuroflip-bench task=table1: the paper's Table 1
+  scenes: [dam_obstacles, two_balls, pour_steps]
+  resolutions: [32, 48, 64]
+  solvers: [pcg, jacobi, gauss_seidel, nn]
+  warmup_frames: 10  # past the NN's 8 PCG frames
+  frames: 10
+
+nn_speed:            # neuroflip-bench task=nn_speed: NN against cold PCG on identical systems
+  resolutions: [48, 80, 160]
+  warmup_frames: 12
+  systems: 3
+  network: nn        # nn = the shipped network, or a .ckpt path
+
+nn:                  # options of network solvers here (see conf/solver/nn.yaml)
+  warmup_frames: 8
+  max_residual: 10.0
+  fallback: error
+  device: cpu
+  threads: null

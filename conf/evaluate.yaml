@@ -9,6 +9,7 @@ solvers: [pcg, nn]     # pcg | jacobi | gauss_seidel | nn (the shipped network) 
                        # each optionally as LABEL:SPEC
 resolution: null
 frames: null
+scale: 1               # the scene k times larger (domain and every shape): fixed-dx expansion
 render_frames: []      # frames rendered for every solver (and put side by side)
 render_width: 360
 render_height: 240

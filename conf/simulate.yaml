@@ -8,6 +8,7 @@ defaults:
 
 resolution: null      # cells along the longest axis; overrides scene.resolution
 frames: null          # overrides scene.frames
+scale: 1              # the scene k times larger (domain and every shape)
 threads: null         # numba threads; null = all cores
 progress: true        # progress bar with frames/s and ETA
 

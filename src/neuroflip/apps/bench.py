@@ -175,7 +175,160 @@ def print_entry(R, e, tmax, t1):
     sys.stdout.flush()
 
 
-TASKS = {"sim": (bench_sim, "bench_sim.json")}
+TASKS = {"sim": (bench_sim, "bench_sim.json")}  # more tasks are registered below
+
+
+# ------------------------------------------------------------------ Table 1
+
+
+def _solver_cfg(name, cfg):
+    from neuroflip.apps.evaluate import parse_solver
+
+    nn_opts = OmegaConf.to_container(cfg.nn, resolve=True)
+    return parse_solver(name, nn_opts)
+
+
+def bench_table1(cfg: DictConfig, run_dir: Path) -> dict:
+    """Average ms per frame of the pressure solve (and of the whole step) per solver,
+    scene and resolution, over frames after the NN's PCG warm-up (the paper's Table 1)."""
+    from neuroflip.apps.common import solver_from_config
+
+    t = cfg.table1
+    rows = []
+    numba.set_num_threads(max(cfg.thread_counts))
+    for scene in t.scenes:
+        scfg = cfg.copy()
+        path = Path(CONF_DIR) / "scene" / f"{scene}.yaml"
+        if not path.is_file():
+            raise ConfigError("table1.scenes", scene, "names of files in conf/scene/")
+        OmegaConf.update(scfg, "scene", OmegaConf.load(path), merge=False)
+        for R in t.resolutions:
+            for name in t.solvers:
+                label, solver_cfg = _solver_cfg(name, cfg)
+                c = scfg.copy()
+                OmegaConf.update(c, "resolution", int(R))
+                OmegaConf.update(c, "frames", int(t.warmup_frames + t.frames))
+                sim = build_simulation(c, solver=solver_from_config(solver_cfg))
+                for _ in range(t.warmup_frames):
+                    sim.advance_frame()
+                meas = [sim.advance_frame() for _ in range(t.frames)]
+                row = {"scene": scene, "resolution": int(R), "solver": label,
+                       "fluid_cells": int(_median([r["fluid_cells"] for r in meas])),
+                       "solve_ms": statistics.fmean(r["solve_ms"] for r in meas),
+                       "step_ms": statistics.fmean(r["step_ms"] for r in meas),
+                       "iters_per_frame": statistics.fmean(r["solver_iters"] for r in meas),
+                       "residual_max": max(r["solver_residual"] for r in meas)}
+                rows.append(row)
+                print(f"{scene:18s} R={R:<4d} {label:13s} solve {row['solve_ms']:9.2f} ms/frame"
+                      f"  step {row['step_ms']:9.2f}  iters {row['iters_per_frame']:8.1f}"
+                      f"  residual <= {row['residual_max']:.1e}  cells {row['fluid_cells']}")
+                sys.stdout.flush()
+    write_table1(rows, run_dir, list(t.solvers))
+    return {"rows": rows}
+
+
+def write_table1(rows, run_dir, solvers):
+    import csv
+
+    with open(run_dir / "table1.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    labels = list(dict.fromkeys(r["solver"] for r in rows))
+    head = "| scene | R | FLUID cells | " + " | ".join(
+        f"{s} solve (step)" for s in labels) + " |"
+    lines = [head, "|" + "---|" * (3 + len(labels))]
+    keys = list(dict.fromkeys((r["scene"], r["resolution"]) for r in rows))
+    for scene, R in keys:
+        rs = {r["solver"]: r for r in rows if r["scene"] == scene and r["resolution"] == R}
+        cells = [f"{rs[s]['solve_ms']:.1f} ({rs[s]['step_ms']:.0f})" if s in rs else "-"
+                 for s in labels]
+        n = next(iter(rs.values()))["fluid_cells"]
+        lines.append(f"| {scene} | {R} | {n} | " + " | ".join(cells) + " |")
+    (run_dir / "table1.md").write_text(
+        "Average ms per frame of the pressure solve (and of the whole step, in brackets).\n\n"
+        + "\n".join(lines) + "\n")
+    print("\n" + (run_dir / "table1.md").read_text())
+
+
+# ------------------------------------------------------------------ NN speed
+
+
+def fp32_peak_gflops(n=2048, repeats=5):
+    """Measured fp32 matmul rate of this machine (torch, its default threads)."""
+    import torch
+
+    a = torch.randn(n, n)
+    b = torch.randn(n, n)
+    torch.mm(a, b)
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        torch.mm(a, b)
+        ts.append(time.perf_counter() - t0)
+    return 2 * n ** 3 / min(ts) / 1e9
+
+
+def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
+    """NN solve against cold PCG (1e-5) on identical systems of one scene at several
+    resolutions; features + forward ns per FLUID cell against the machine's fp32 peak."""
+    from neuroflip.apps.common import solver_from_config
+    from neuroflip.learn.nn_solver import NNSolver
+
+    s = cfg.nn_speed
+    numba.set_num_threads(max(cfg.thread_counts))
+    peak = fp32_peak_gflops()
+    label, ncfg = _solver_cfg(s.network, cfg)
+    nn = solver_from_config(ncfg)
+    assert isinstance(nn, NNSolver)
+    dim = nn.module.net.net[0].in_features
+    widths = [m.out_features for m in nn.module.net.net if hasattr(m, "out_features")]
+    flops_per_cell = 2 * sum(i * o for i, o in zip([dim] + widths[:-1], widths))
+    pcg = PCGSolver(tol=float(cfg.solver.tol))
+    out = {"peak_gflops": peak, "flops_per_cell": flops_per_cell, "resolutions": {}}
+    print(f"fp32 matmul peak here: {peak:.1f} GFLOP/s; the MLP costs {flops_per_cell} FLOP/cell")
+    for R in s.resolutions:
+        c = cfg.copy()
+        OmegaConf.update(c, "resolution", int(R))
+        OmegaConf.update(c, "frames", int(s.warmup_frames + s.systems))
+        sim = build_simulation(c, capture=frozenset({"p_prev", "phi", "u_star", "u_prev"}))
+        for _ in range(s.warmup_frames):
+            sim.advance_frame()
+        systems = []
+        for _ in range(s.systems):
+            sim.advance_frame()
+            systems.append(sim.last_system)
+        res = []
+        for sys_ in systems:
+            sys_.frame = 10 ** 6  # past the warm-up: the network answers
+            ms_pcg, r = _timed(lambda s_=sys_: pcg.solve(s_), int(cfg.peer_repeats))
+            ms_nn, rn = _timed(lambda s_=sys_: nn.solve(s_), int(cfg.peer_repeats))
+            tim = dict(nn.last_timing)
+            res.append({"cells": sys_.n, "pcg_ms": ms_pcg, "pcg_iters": r.iterations,
+                        "nn_ms": ms_nn, "nn_residual": rn.residual,
+                        "features_ns_per_cell": tim["features_ms"] * 1e6 / sys_.n,
+                        "forward_ns_per_cell": tim["forward_ms"] * 1e6 / sys_.n})
+        e = {"grid": list(sim.grid.shape), "systems": res,
+             "pcg_ms": _median([x["pcg_ms"] for x in res]),
+             "nn_ms": _median([x["nn_ms"] for x in res]),
+             "cells": int(_median([x["cells"] for x in res])),
+             "features_ns_per_cell": _median([x["features_ns_per_cell"] for x in res]),
+             "forward_ns_per_cell": _median([x["forward_ns_per_cell"] for x in res])}
+        e["speedup"] = e["pcg_ms"] / e["nn_ms"]
+        e["forward_fraction_of_peak"] = flops_per_cell / (e["forward_ns_per_cell"] * 1e-9) \
+            / (peak * 1e9)
+        out["resolutions"][str(R)] = e
+        print(f"R={R:<4d} grid {e['grid']} FLUID cells {e['cells']:8d}: cold PCG {e['pcg_ms']:8.2f}"
+              f" ms  NN {e['nn_ms']:8.2f} ms  -> {e['speedup']:.2f}x (target >= 5 at 80)  |"
+              f" features {e['features_ns_per_cell']:.1f} ns/cell, forward "
+              f"{e['forward_ns_per_cell']:.1f} ns/cell = "
+              f"{100 * e['forward_fraction_of_peak']:.1f}% of fp32 peak")
+        sys.stdout.flush()
+    return out
+
+
+TASKS["table1"] = (bench_table1, "table1.json")
+TASKS["nn_speed"] = (bench_nn_speed, "nn_speed.json")
 
 
 @hydra.main(config_path=CONF_DIR, config_name="bench", version_base="1.3")

@@ -10,7 +10,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from neuroflip.io.loaders import load_array, load_mesh
 from neuroflip.sim.errors import ConfigError
-from neuroflip.sim.scene import SceneSpec, SimParams
+from neuroflip.sim.scene import SceneSpec, SimParams, scale_scene
 from neuroflip.sim.simulation import Simulation
 from neuroflip.sim.solvers import make_solver
 
@@ -23,7 +23,10 @@ def scene_spec(cfg: DictConfig) -> SceneSpec:
         scene["resolution"] = cfg.resolution
     if cfg.get("frames") is not None:
         scene["frames"] = cfg.frames
-    return SceneSpec.from_dict(scene)
+    k = cfg.get("scale") or 1.0
+    if float(k) <= 0:
+        raise ConfigError("scale", k, "a number > 0")
+    return SceneSpec.from_dict(scale_scene(scene, float(k)))
 
 
 def solver_from_config(solver_cfg) -> object:

@@ -80,6 +80,35 @@ class SceneSpec:
                    list(d.get("obstacles") or []), sides, motion, str(d.get("name", "scene")))
 
 
+_LENGTHS = ("min", "max", "center", "radius", "height", "base", "depth", "amplitude", "size")
+
+
+def scale_scene(d: dict, k: float) -> dict:
+    """The same scene k times larger: the domain and every shape length scaled by k
+    (for the paper's fixed-dx scale expansion, run it at k times the resolution)."""
+    if k == 1:
+        return d
+    out = dict(d)
+    out["size"] = [float(x) * k for x in d["size"]]
+
+    def scale_shape(sh):
+        sh = dict(sh)
+        for key in _LENGTHS:
+            if key in sh and sh[key] is not None:
+                v = sh[key]
+                sh[key] = [float(x) * k for x in v] if isinstance(v, (list, tuple)) else \
+                    float(v) * k
+        if "heights" in sh:
+            sh["heights"] = [[float(x) * k for x in row] for row in sh["heights"]]
+        return sh
+
+    out["liquid"] = [scale_shape(s) for s in d.get("liquid") or []]
+    out["obstacles"] = [scale_shape(s) for s in d.get("obstacles") or []]
+    if d.get("motion"):
+        out["motion"] = dict(d["motion"], amplitude=float(d["motion"]["amplitude"]) * k)
+    return out
+
+
 @dataclass
 class SimParams:
     """Numerical settings (validated); see conf/simulate.yaml for their meaning."""

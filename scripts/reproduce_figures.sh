@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# From nothing to every figure and Table 1:  bash scripts/reproduce_figures.sh [small|paper]
+# data -> four networks -> in-the-loop evaluations -> docs/figures/. Steps already done
+# (datasets, trained runs) are skipped, so an interrupted run resumes.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PRESET=${1:-small}
+EPOCHS=${EPOCHS:-8}
+OUT=outputs/reproduce/$PRESET
+BIN=.venv/bin
+R=$($BIN/python -c "import yaml;print(yaml.safe_load(open('conf/preset/$PRESET.yaml'))['resolution'])")
+T0=$(date +%s)
+step() { echo "[$(( $(date +%s) - T0 ))s] $*"; }
+
+step "data: preset=$PRESET"
+$BIN/neuroflip-generate preset=$PRESET progress=false hydra.run.dir=$OUT/generate
+DATA="data.path=data/${PRESET}_shard*.h5"
+
+train() {  # name, overrides...
+  local name=$1; shift
+  if [ ! -f $OUT/train/$name/metrics.json ]; then
+    step "train $name: $*"
+    $BIN/neuroflip-train "$DATA" trainer.max_epochs=$EPOCHS trainer.enable_progress_bar=false \
+      hydra.run.dir=$OUT/train/$name "$@" > $OUT/train_$name.log 2>&1
+  fi
+}
+mkdir -p $OUT
+train beta2_w1_relu features=beta2 loss.w=1 model.activation=relu
+train beta2_w0_relu features=beta2 loss.w=0 model.activation=relu
+train beta1_w1_relu features=beta1 loss.w=1 model.activation=relu
+train beta2_w1_linear features=beta2 loss.w=1 model.activation=linear
+ck() { echo "$OUT/train/$1/checkpoints/last.ckpt"; }
+
+evaluate() {  # name, overrides...
+  local name=$1; shift
+  step "evaluate $name: $*"
+  $BIN/neuroflip-evaluate progress=false hydra.run.dir=$OUT/eval/$name "$@" > $OUT/eval_$name.log 2>&1
+}
+evaluate fig5 scene=ball_hits_surface resolution=$R frames=80 'render_frames=[20,40,60,80]' \
+  "solvers=[pcg,Lp_plus_Ld:$(ck beta2_w1_relu),Lp_only:$(ck beta2_w0_relu)]"
+evaluate fig6_7 scene=dam_obstacles resolution=$R frames=200 \
+  "solvers=[pcg,beta1:$(ck beta1_w1_relu),beta2:$(ck beta2_w1_relu)]"
+evaluate fig13 scene=reciprocating_tank resolution=$R frames=300 \
+  "solvers=[pcg,beta2:$(ck beta2_w1_relu)]"
+for s in two_balls dam_break pour_steps; do
+  evaluate fig14_$s scene=$s resolution=$R frames=150 "solvers=[pcg,beta2:$(ck beta2_w1_relu)]"
+done
+evaluate linear_relu scene=two_balls resolution=$R frames=90 'render_frames=[30,60,90]' \
+  "solvers=[pcg,relu:$(ck beta2_w1_relu),linear:$(ck beta2_w1_linear)]"
+for k in 1 2 3; do
+  evaluate scale_finer_$k scene=dam_obstacles resolution=$(( R * k )) frames=80 \
+    "solvers=[pcg,beta2:$(ck beta2_w1_relu)]"
+  if [ "$k" -gt 1 ]; then
+    evaluate scale_fixed_dx_$k scene=dam_obstacles scale=$k resolution=$(( R * k )) frames=80 \
+      "solvers=[pcg,beta2:$(ck beta2_w1_relu)]"
+  fi
+done
+step "table 1"
+$BIN/neuroflip-bench task=table1 "nn.warmup_frames=8" hydra.run.dir=$OUT/table1 > $OUT/table1.log 2>&1
+step "NN against cold PCG"
+$BIN/neuroflip-bench task=nn_speed "nn_speed.network=$(ck beta2_w1_relu)" \
+  hydra.run.dir=$OUT/nn_speed > $OUT/nn_speed.log 2>&1
+step "figures -> docs/figures"
+$BIN/python scripts/make_figures.py $OUT docs/figures
+step "done"
