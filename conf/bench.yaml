@@ -43,3 +43,4 @@ nn:                  # options of network solvers here (see conf/solver/nn.yaml)
   fallback: error
   device: cpu
   threads: null
+  chunk: 16384

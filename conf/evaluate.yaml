@@ -19,6 +19,7 @@ nn:                    # options of every network solver (see conf/solver/nn.yam
   fallback: error
   device: cpu
   threads: null
+  chunk: 16384
 tensorboard: true
 threads: null
 progress: true
