@@ -213,33 +213,30 @@ class PCGSolver(PressureSolver):
 # ---------------------------------------------------------------- stationary
 
 
+@njit(inline="always", cache=True)
+def _relaxed(p, c, nbr, diag, d, omega):
+    """The Jacobi / Gauss-Seidel update of cell c: (sum of FLUID neighbours - d) / k_c."""
+    if diag[c] == 0.0:
+        return 0.0
+    s = -d[c]
+    for k in range(6):
+        m = nbr[c, k]
+        if m >= 0:
+            s += p[m]
+    return (1.0 - omega) * p[c] + omega * s / diag[c]
+
+
 @njit(parallel=True, cache=True)
 def _jacobi_sweep(p, p_new, nbr, diag, d, omega):
     for c in prange(p.shape[0]):
-        if diag[c] == 0.0:
-            p_new[c] = 0.0
-            continue
-        s = -d[c]
-        for k in range(6):
-            m = nbr[c, k]
-            if m >= 0:
-                s += p[m]
-        p_new[c] = (1.0 - omega) * p[c] + omega * s / diag[c]
+        p_new[c] = _relaxed(p, c, nbr, diag, d, omega)
 
 
 @njit(parallel=True, cache=True)
 def _gs_colour(p, cells_of_colour, nbr, diag, d, omega):
     for t in prange(cells_of_colour.shape[0]):
         c = cells_of_colour[t]
-        if diag[c] == 0.0:
-            p[c] = 0.0
-            continue
-        s = -d[c]
-        for k in range(6):
-            m = nbr[c, k]
-            if m >= 0:
-                s += p[m]
-        p[c] = (1.0 - omega) * p[c] + omega * s / diag[c]
+        p[c] = _relaxed(p, c, nbr, diag, d, omega)
 
 
 def _residual_norm(system, p):
