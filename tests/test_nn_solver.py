@@ -88,3 +88,27 @@ def test_simulate_with_the_shipped_network_cli(tmp_path):
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 2 and "solver.checkpoint" in p.stderr
     assert not (tmp_path / "r2" / "metrics.csv").exists()
+
+
+def test_hybrid_meets_the_tolerance_from_the_network_guess(compose_sim_cfg):
+    from neuroflip.learn.nn_solver import HybridSolver
+    from neuroflip.sim.solvers import PCGSolver
+
+    sim = build_simulation(compose_sim_cfg("scene=dam_obstacles", "resolution=24"),
+                           solver=HybridSolver(warmup_frames=2), capture=RECORD_FIELDS)
+    rows = [sim.advance_frame() for _ in range(6)]
+    assert all(r["solver_residual"] <= 1e-5 for r in rows)
+    s = sim.last_system
+    cold = PCGSolver().solve(s)
+    hybrid = sim.solver.solve(s)
+    assert hybrid.residual <= 1e-5 and hybrid.iterations <= cold.iterations
+
+
+def test_warm_pcg_is_pcg_from_the_previous_pressure(compose_sim_cfg):
+    from neuroflip.apps.common import solver_from_config
+
+    solver = solver_from_config({"name": "warm_pcg", "tol": 1e-5})
+    assert solver.warm_start and solver.name == "warm_pcg"
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
+    rows = [sim.advance_frame() for _ in range(4)]
+    assert all(r["solver_residual"] <= 1e-5 for r in rows)

@@ -34,10 +34,10 @@ def solver_from_config(solver_cfg) -> object:
         else dict(solver_cfg)
     name = opts.pop("name", None)
     try:
-        if name == "nn":
-            from neuroflip.learn.nn_solver import NNSolver
+        if name in ("nn", "hybrid"):
+            from neuroflip.learn.nn_solver import HybridSolver, NNSolver
 
-            return NNSolver(**opts)
+            return (NNSolver if name == "nn" else HybridSolver)(**opts)
         return make_solver(name, **opts)
     except TypeError as e:
         raise ConfigError("solver", opts, f"options of solver '{name}' ({e})") from None

@@ -26,7 +26,7 @@ from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.simulation import METRIC_COLUMNS
 
 log = logging.getLogger("neuroflip.evaluate")
-CLASSICAL = ("pcg", "jacobi", "gauss_seidel")
+CLASSICAL = ("pcg", "warm_pcg", "jacobi", "gauss_seidel")
 
 
 def parse_solver(entry: str, nn_opts: dict):
@@ -37,6 +37,11 @@ def parse_solver(entry: str, nn_opts: dict):
     if spec in CLASSICAL:
         cfg = OmegaConf.to_container(OmegaConf.load(Path(CONF_DIR) / "solver" / f"{spec}.yaml"))
         return label or spec, cfg
+    if spec.startswith("hybrid"):  # hybrid (shipped network) or hybrid@PATH.ckpt
+        ckpt = spec.split("@", 1)[1] if "@" in spec else None
+        return label or "hybrid", {"name": "hybrid", "checkpoint": ckpt,
+                                   **{k: v for k, v in nn_opts.items()
+                                      if k not in ("max_residual", "fallback")}}
     if spec == "nn" or spec.endswith(".ckpt"):
         ckpt = None if spec == "nn" else spec
         name = label or ("nn" if ckpt is None else Path(spec).parent.parent.name or Path(spec).stem)

@@ -109,3 +109,27 @@ class NNSolver(PressureSolver):
         r = super().solve(system, x0)
         r.fallback = self.fallbacks > before
         return r
+
+
+class HybridSolver(NNSolver):
+    """The network's prediction as PCG's initial guess, then PCG to ``tol`` (accuracy
+    guaranteed) or for a fixed ``iters`` count (tol: null)."""
+
+    name = "hybrid"
+
+    def __init__(self, checkpoint=None, tol=1e-5, iters=None, **kw):
+        kw.setdefault("max_residual", float("inf"))
+        super().__init__(checkpoint=checkpoint, **kw)
+        if tol is None and iters is None:
+            raise ConfigError("solver.iters", iters, "give tol, iters or both")
+        self.refine = PCGSolver(tol=1e-300 if tol is None else tol,
+                                max_iters=2000 if iters is None else int(iters))
+        self.name = "hybrid" if checkpoint is None else f"hybrid:{Path(checkpoint).stem}"
+
+    def _solve(self, system, x0):
+        if system.frame < self.warmup_frames:
+            return self.pcg._solve(system, x0)
+        p0 = self.predict(system)
+        if not np.all(np.isfinite(p0)):
+            p0 = None  # a broken guess: start from zero, PCG still converges
+        return self.refine._solve(system, p0)

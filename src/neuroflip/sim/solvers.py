@@ -302,7 +302,18 @@ class GaussSeidelSolver(_Stationary):
         return p
 
 
-SOLVERS = {"pcg": PCGSolver, "jacobi": JacobiSolver, "gauss_seidel": GaussSeidelSolver}
+class WarmPCGSolver(PCGSolver):
+    """PCG started from the previous step's pressure (rescaled to this dt)."""
+
+    name = "warm_pcg"
+
+    def __init__(self, tol=1e-5, max_iters=2000, **kw):
+        kw.pop("warm_start", None)
+        super().__init__(tol=tol, max_iters=max_iters, warm_start=True, **kw)
+
+
+SOLVERS = {"pcg": PCGSolver, "warm_pcg": WarmPCGSolver, "jacobi": JacobiSolver,
+           "gauss_seidel": GaussSeidelSolver}
 
 
 def make_solver(name: str, **options) -> PressureSolver:
