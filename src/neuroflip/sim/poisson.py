@@ -114,16 +114,22 @@ def _divergence(u, v, w, cells, scale, out):
                           + w[i, j, k + 1] - w[i, j, k])
 
 
+@njit(inline="always", cache=True)
+def laplacian_at(p, c, nbr, diag):
+    """(L p)_c = sum_{FLUID n} p_n - k_c p_c (AIR neighbours contribute p = 0)."""
+    s = -diag[c] * p[c]
+    for d in range(6):
+        m = nbr[c, d]
+        if m >= 0:
+            s += p[m]
+    return s
+
+
 @njit(parallel=True, cache=True)
 def apply_laplacian(p, nbr, diag, out):
-    """out = L p = sum_{FLUID n} p_n - k_c p_c (AIR neighbours contribute p = 0)."""
+    """out = L p over every FLUID cell."""
     for c in prange(p.shape[0]):
-        s = -diag[c] * p[c]
-        for d in range(6):
-            m = nbr[c, d]
-            if m >= 0:
-                s += p[m]
-        out[c] = s
+        out[c] = laplacian_at(p, c, nbr, diag)
 
 
 @njit(parallel=True, cache=True)
@@ -140,12 +146,7 @@ def residual_norm(d, p, nbr, diag):
     """||d - L p||_2, fused."""
     s = 0.0
     for c in prange(p.shape[0]):
-        lp = -diag[c] * p[c]
-        for k in range(6):
-            m = nbr[c, k]
-            if m >= 0:
-                lp += p[m]
-        r = d[c] - lp
+        r = d[c] - laplacian_at(p, c, nbr, diag)
         s += r * r
     return np.sqrt(s)
 

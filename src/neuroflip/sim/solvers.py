@@ -17,7 +17,13 @@ import numpy as np
 from numba import njit, prange
 
 from neuroflip.sim.errors import ConfigError
-from neuroflip.sim.poisson import PoissonSystem, norm2, project_out_mean, residual_norm
+from neuroflip.sim.poisson import (
+    PoissonSystem,
+    laplacian_at,
+    norm2,
+    project_out_mean,
+    residual_norm,
+)
 
 
 @dataclass
@@ -218,11 +224,8 @@ def _relaxed(p, c, nbr, diag, d, omega):
     """The Jacobi / Gauss-Seidel update of cell c: (sum of FLUID neighbours - d) / k_c."""
     if diag[c] == 0.0:
         return 0.0
-    s = -d[c]
-    for k in range(6):
-        m = nbr[c, k]
-        if m >= 0:
-            s += p[m]
+    # sum of FLUID neighbours = (L p)_c + k_c p_c
+    s = laplacian_at(p, c, nbr, diag) + diag[c] * p[c] - d[c]
     return (1.0 - omega) * p[c] + omega * s / diag[c]
 
 
