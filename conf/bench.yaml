@@ -44,3 +44,9 @@ nn:                  # options of network solvers here (see conf/solver/nn.yaml)
   device: cpu
   threads: null
   chunk: 16384
+
+restrictions:        # neuroflip-bench task=restrictions: sim.active_region on against off
+  scenes: [two_balls, flood_city, hydrostatic]
+  resolution: 64
+  warmup_frames: 10
+  frames: 10

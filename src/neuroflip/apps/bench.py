@@ -331,6 +331,37 @@ TASKS["table1"] = (bench_table1, "table1.json")
 TASKS["nn_speed"] = (bench_nn_speed, "nn_speed.json")
 
 
+def bench_restrictions(cfg: DictConfig, run_dir: Path) -> dict:
+    """ms per frame with the active-region restriction on and off (sim.active_region), on
+    a sparse scene and a full one: what skipping the empty grid buys."""
+    r = cfg.restrictions
+    numba.set_num_threads(max(cfg.thread_counts))
+    out = {}
+    for scene in r.scenes:
+        c = cfg.copy()
+        OmegaConf.update(c, "scene", OmegaConf.load(Path(CONF_DIR) / "scene" / f"{scene}.yaml"),
+                         merge=False)
+        OmegaConf.update(c, "resolution", int(r.resolution))
+        ms = {}
+        for active in (True, False):
+            OmegaConf.update(c, "sim.active_region", active)
+            OmegaConf.update(c, "frames", int(r.warmup_frames + r.frames))
+            sim = build_simulation(c)
+            for _ in range(r.warmup_frames):
+                sim.advance_frame()
+            ms[active] = _median([sim.advance_frame()["step_ms"] for _ in range(r.frames)])
+        out[scene] = {"on_ms": ms[True], "off_ms": ms[False], "speedup": ms[False] / ms[True],
+                      "grid": list(sim.grid.shape)}
+        print(f"{scene:18s} R={r.resolution} grid {out[scene]['grid']}: step {ms[True]:.1f} ms "
+              f"with the active region, {ms[False]:.1f} ms without -> "
+              f"{out[scene]['speedup']:.2f}x")
+        sys.stdout.flush()
+    return out
+
+
+TASKS["restrictions"] = (bench_restrictions, "restrictions.json")
+
+
 @hydra.main(config_path=CONF_DIR, config_name="bench", version_base="1.3")
 def _main(cfg: DictConfig):
     run_dir = Path(HydraConfig.get().runtime.output_dir)

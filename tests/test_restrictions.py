@@ -1,0 +1,22 @@
+"""Skipping what a scene does not need changes nothing: the active box gives the same run."""
+
+import numpy as np
+import pytest
+
+from neuroflip.apps.common import build_simulation
+
+
+@pytest.mark.parametrize("scene", ["two_balls", "dam_obstacles", "flood_city"])
+def test_active_region_off_gives_the_same_frames(compose_sim_cfg, scene):
+    runs = []
+    for active in (True, False):
+        sim = build_simulation(compose_sim_cfg(f"scene={scene}", "resolution=24",
+                                               f"sim.active_region={active}"))
+        rows = [sim.advance_frame() for _ in range(8)]
+        runs.append((sim.pos.copy(), sim.vel.copy(), rows))
+    (p0, v0, r0), (p1, v1, r1) = runs
+    np.testing.assert_allclose(p0, p1, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v0, v1, rtol=0, atol=1e-10)
+    for a, b in zip(r0, r1):
+        assert a["fluid_cells"] == b["fluid_cells"]
+        assert a["volume"] == pytest.approx(b["volume"], rel=1e-12)
