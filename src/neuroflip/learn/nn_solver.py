@@ -65,11 +65,7 @@ class NNSolver(PressureSolver):
     def predict(self, system) -> np.ndarray:
         """p_hat per FLUID cell from one forward pass."""
         t0 = time.perf_counter()
-        ex = system.extras
-        sl = tuple(slice(int(a), int(b)) for a, b in zip(system.lo, system.hi))
-        fields = {"flags": system.flags[sl], "p_prev": ex["p_prev"],
-                  "div": system.to_box(system.d_hat), "phi": ex.get("phi"),
-                  "u_star": ex.get("u_star"), "u_prev": ex.get("u_prev")}
+        fields = system.box_fields()  # the same fields a frame record stores
         missing = [f for f in NEEDS[self.variant] if fields.get(f) is None]
         if missing:
             raise RuntimeError(f"the system carries no {missing}: the simulator must build "

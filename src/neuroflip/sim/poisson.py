@@ -277,6 +277,13 @@ class PoissonSystem:
         out[c[:, 0], c[:, 1], c[:, 2]] = x
         return out
 
+    def box_fields(self) -> dict:
+        """The raw fields of DESIGN.md's frame record over the active box: flags, div
+        (d_hat) and the extras the system carries (p_prev, phi, u_star, u_prev). The frame
+        record and the NN solver's features both read them from here."""
+        sl = tuple(slice(int(a), int(b)) for a, b in zip(self.lo, self.hi))
+        return {"flags": self.flags[sl], "div": self.to_box(self.d_hat), **self.extras}
+
     def from_grid(self, grid: np.ndarray) -> np.ndarray:
         out = np.empty(self.n)
         gather_from_grid(grid, self.cells, out)

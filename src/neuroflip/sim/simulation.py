@@ -76,7 +76,6 @@ class Simulation:
         self.stage_ms = defaultdict(float)
         self.last_system = None
         self.last_result = None
-        self.step_hooks = []  # callables(sim, system, result), after each solve
         self._transfer_to_grid()
         self._build_level_set()
         self.volume0 = self.volume()
@@ -168,10 +167,10 @@ class Simulation:
 
         Needs ``capture`` to include RECORD_FIELDS. Returns (arrays, attrs)."""
         s, r = self.last_system, self.last_result
-        sl = boundary.box_slices(s.lo, s.hi)
-        return ({"flags": s.flags[sl], "p": s.to_box(r.p), "div": s.to_box(s.d_hat),
-                 "p_prev": s.extras["p_prev"], "phi": s.extras["phi"],
-                 "u_star": s.extras["u_star"], "u_prev": s.extras["u_prev"]},
+        missing = RECORD_FIELDS - set(s.extras)
+        if missing:
+            raise RuntimeError(f"frame_record needs capture to include {sorted(missing)}")
+        return ({**s.box_fields(), "p": s.to_box(r.p)},
                 {"frame": self.frame, "step": self.steps, "time": self.time, "dt": s.dt,
                  "dx": s.dx, "rho": s.rho, "origin": np.asarray(s.lo, np.int64),
                  "border": self.crop_border(s.lo, s.hi), "residual": r.residual,
@@ -240,8 +239,6 @@ class Simulation:
         self.last_system, self.last_result = system, result
         if not result.converged:
             self.unconverged_steps += 1
-        for hook in self.step_hooks:
-            hook(self, system, result)
         return system, result
 
     # ------------------------------------------------------------ frames
