@@ -24,10 +24,9 @@ log = logging.getLogger("neuroflip.simulate")
 
 
 def _render(sim, path, frame, width, height):
-    from neuroflip.viz.render import render_surface, save_png
+    from neuroflip.viz.render import render_simulation, save_png
 
-    solid = sim.solid_sdf / sim.dx if sim.solid_sdf is not None else None
-    img = render_surface(sim.phi, solid, sim.dx, sim.extent, width, height)
+    img = render_simulation(sim, width, height)
     save_png(img, path, title=f"{sim.spec.name}  frame {frame}  t={sim.time:.2f}s  "
                               f"{sim.solver.name}")
 

@@ -140,6 +140,12 @@ def render_surface(phi_hat, solid_phi_hat, dx, extent, width=480, height=320,
     return img
 
 
+def render_simulation(sim, width=480, height=320):
+    """The current state of a Simulation: its liquid level set and its obstacles."""
+    solid = sim.solid_sdf / sim.dx if sim.solid_sdf is not None else None
+    return render_surface(sim.phi, solid, sim.dx, sim.extent, width, height)
+
+
 def save_png(img, path, title=None):
     """Write an image with matplotlib (no GUI backend needed)."""
     import matplotlib
