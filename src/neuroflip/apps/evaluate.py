@@ -50,10 +50,7 @@ def parse_solver(entry: str, nn_opts: dict):
                       "(optionally LABEL:SPEC)")
 
 
-def run_one(cfg, label, solver_cfg, run_dir, render_frames):
-    from neuroflip.apps.common import solver_from_config
-
-    solver = solver_from_config(solver_cfg)
+def run_one(cfg, label, solver, run_dir, render_frames):
     sim = build_simulation(cfg, solver=solver)
     out = run_dir / label
     out.mkdir(parents=True, exist_ok=True)
@@ -65,11 +62,9 @@ def run_one(cfg, label, solver_cfg, run_dir, render_frames):
 
     def maybe_render():
         if sim.frame in render_frames:
-            from neuroflip.viz.render import render_surface
+            from neuroflip.viz.render import render_simulation
 
-            solid = sim.solid_sdf / sim.dx if sim.solid_sdf is not None else None
-            renders[sim.frame] = render_surface(sim.phi, solid, sim.dx, sim.extent,
-                                                cfg.render_width, cfg.render_height)
+            renders[sim.frame] = render_simulation(sim, cfg.render_width, cfg.render_height)
 
     maybe_render()
     bar = tqdm(total=sim.spec.frames, desc=label, unit="frame", file=sys.stderr,
@@ -166,15 +161,14 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> list:
     labels = [label for label, _ in entries]
     if len(set(labels)) != len(labels):
         raise ConfigError("solvers", list(cfg.solvers), "distinct labels (use LABEL:SPEC)")
-    # fail early on a bad checkpoint, before any simulation runs
+    # every solver (and checkpoint) is built before any simulation runs: a bad one fails early
     from neuroflip.apps.common import solver_from_config
 
-    for _, scfg in entries:
-        solver_from_config(scfg)
+    solvers = [(label, solver_from_config(scfg)) for label, scfg in entries]
     series, renders, summary = {}, {}, []
     render_frames = set(int(f) for f in cfg.render_frames)
-    for label, scfg in entries:
-        rows, rend, status, ckpt = run_one(cfg, label, scfg, run_dir, render_frames)
+    for label, solver in solvers:
+        rows, rend, status, ckpt = run_one(cfg, label, solver, run_dir, render_frames)
         series[label], renders[label] = rows, rend
         summary.append(summarise(label, rows, status, ckpt))
     write_tables(summary, run_dir)
