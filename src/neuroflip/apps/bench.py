@@ -181,6 +181,16 @@ TASKS = {"sim": (bench_sim, "bench_sim.json")}  # more tasks are registered belo
 # ------------------------------------------------------------------ Table 1
 
 
+def with_scene(cfg, scene, key):
+    """A copy of the bench config with conf/scene/<scene>.yaml as its scene."""
+    path = Path(CONF_DIR) / "scene" / f"{scene}.yaml"
+    if not path.is_file():
+        raise ConfigError(key, scene, "names of files in conf/scene/")
+    c = cfg.copy()
+    OmegaConf.update(c, "scene", OmegaConf.load(path), merge=False)
+    return c
+
+
 def _solver_cfg(name, cfg):
     from neuroflip.apps.evaluate import parse_solver
 
@@ -197,11 +207,7 @@ def bench_table1(cfg: DictConfig, run_dir: Path) -> dict:
     rows = []
     numba.set_num_threads(max(cfg.thread_counts))
     for scene in t.scenes:
-        scfg = cfg.copy()
-        path = Path(CONF_DIR) / "scene" / f"{scene}.yaml"
-        if not path.is_file():
-            raise ConfigError("table1.scenes", scene, "names of files in conf/scene/")
-        OmegaConf.update(scfg, "scene", OmegaConf.load(path), merge=False)
+        scfg = with_scene(cfg, scene, "table1.scenes")
         for R in t.resolutions:
             for name in t.solvers:
                 label, solver_cfg = _solver_cfg(name, cfg)
@@ -338,9 +344,7 @@ def bench_restrictions(cfg: DictConfig, run_dir: Path) -> dict:
     numba.set_num_threads(max(cfg.thread_counts))
     out = {}
     for scene in r.scenes:
-        c = cfg.copy()
-        OmegaConf.update(c, "scene", OmegaConf.load(Path(CONF_DIR) / "scene" / f"{scene}.yaml"),
-                         merge=False)
+        c = with_scene(cfg, scene, "restrictions.scenes")
         OmegaConf.update(c, "resolution", int(r.resolution))
         ms = {}
         for active in (True, False):
