@@ -22,7 +22,6 @@ from neuroflip.sim.poisson import (
     laplacian_at,
     norm2,
     project_out_mean,
-    residual_norm,
 )
 
 
@@ -242,10 +241,6 @@ def _gs_colour(p, cells_of_colour, nbr, diag, d, omega):
         p[c] = _relaxed(p, c, nbr, diag, d, omega)
 
 
-def _residual_norm(system, p):
-    return float(residual_norm(system.d_hat, p, system.nbr, system.diag))
-
-
 class _Stationary(PressureSolver):
     def __init__(self, tol=1e-4, max_iters=2000, check_every=10, omega=1.0, warm_start=False):
         if tol is None and max_iters is None:
@@ -258,11 +253,10 @@ class _Stationary(PressureSolver):
     def _solve(self, system, x0):
         p = np.zeros(system.n) if x0 is None else np.array(x0, dtype=np.float64)
         state = self._prepare(system, p)
-        dn = float(norm2(system.d_hat))
-        if dn == 0.0:
+        if norm2(system.d_hat) == 0.0:
             return np.zeros_like(p), 0, 0.0, True
         it = 0
-        res = _residual_norm(system, p) / dn
+        res = system.relative_residual(p)
         while it < self.max_iters and (self.tol is None or res > self.tol):
             n = min(self.check_every, self.max_iters - it)
             for _ in range(n):
@@ -271,7 +265,7 @@ class _Stationary(PressureSolver):
                 project_out_mean(p, system.label, system.singular, system.counts)
             it += n
             if self.tol is not None or it >= self.max_iters:
-                res = _residual_norm(system, p) / dn
+                res = system.relative_residual(p)
         return p, it, res, self.tol is None or res <= self.tol
 
 
