@@ -6,6 +6,7 @@ records (one open handle per file per worker process); only the index of
 
 from __future__ import annotations
 
+import h5py
 import lightning as L
 import numpy as np
 import torch
@@ -129,12 +130,8 @@ class FrameDataModule(L.LightningDataModule):
 
     def _check_fields(self, sim):
         need = set(NEEDS[self.variant]) | {"p"}
-        reader = FrameReader()
-        try:
-            g = reader._file(str(sim.path))["frames"][sim.frames[0]]
-            have = set(g.keys())
-        finally:
-            reader.close()
+        with h5py.File(sim.path, "r") as h:  # list_sims has already opened it once
+            have = set(h["frames"][sim.frames[0]].keys())
         missing = sorted(need - have)
         if missing:
             raise DatasetError(f"{sim.path} (simulation {sim.name}) lacks field(s) {missing} that "
