@@ -41,6 +41,7 @@ nn:                  # options of network solvers here (see conf/solver/nn.yaml)
   warmup_frames: 8
   max_residual: 10.0
   fallback: error
+  guard_bound: null     # max_residual of `guarded` entries; null = conf/solver/nn_guarded.yaml
   device: cpu
   threads: null
   chunk: 16384

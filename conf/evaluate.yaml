@@ -5,7 +5,8 @@ defaults:
   - sim: default
   - _self_
 
-solvers: [pcg, nn]     # pcg | jacobi | gauss_seidel | nn (the shipped network) | PATH.ckpt,
+solvers: [pcg, nn]     # pcg | warm_pcg | jacobi | gauss_seidel | nn (the shipped network) |
+                       # guarded[@PATH] | hybrid[@PATH] | PATH.ckpt,
                        # each optionally as LABEL:SPEC
 resolution: null
 frames: null
@@ -17,6 +18,7 @@ nn:                    # options of every network solver (see conf/solver/nn.yam
   warmup_frames: 8
   max_residual: 10.0
   fallback: error
+  guard_bound: null     # max_residual of `guarded` entries; null = conf/solver/nn_guarded.yaml
   device: cpu
   threads: null
   chunk: 16384

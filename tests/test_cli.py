@@ -30,7 +30,7 @@ def test_simulate_writes_metrics_summary_renders_and_frames(tmp_path):
     assert list(rows[0]) == ["frame", "time", "substeps", "dt", "fluid_cells", "particles",
                              "solver", "solver_iters", "solver_residual", "solve_ms", "step_ms",
                              "div_mean_abs", "div_max_abs", "volume", "volume_ratio",
-                             "kinetic_energy", "pcg_fallbacks"]
+                             "kinetic_energy", "pcg_fallbacks", "nn_corrections"]
     assert all(float(r["solver_residual"]) <= 1e-5 for r in rows)
     summary = json.load(open(out / "summary.json"))
     assert summary["status"] == "ok" and summary["frames"] == 4

@@ -112,3 +112,47 @@ def test_warm_pcg_is_pcg_from_the_previous_pressure(compose_sim_cfg):
     sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
     rows = [sim.advance_frame() for _ in range(4)]
     assert all(r["solver_residual"] <= 1e-5 for r in rows)
+
+
+def test_guard_corrects_steps_above_the_bound_and_counts_them(compose_sim_cfg):
+    cfg = compose_sim_cfg("scene=dam_obstacles", "resolution=24", "solver=nn_guarded",
+                          "solver.warmup_frames=2", "solver.max_residual=0.05")
+    assert cfg.solver.fallback == "correct"
+    sim = build_simulation(cfg)
+    rows = [sim.advance_frame() for _ in range(6)]
+    assert all(r["solver_residual"] <= 0.05 for r in rows)
+    later = rows[2:]
+    # the shipped network's raw residual is ~0.5: every later step needed a correction
+    assert all(r["nn_corrections"] == r["substeps"] for r in later)
+    assert all(r["solver_iters"] > r["substeps"] for r in later)  # 1 forward + PCG iterations
+    assert all(r["pcg_fallbacks"] == 0 for r in rows)
+    # a loose bound corrects nothing: the step is the forward pass alone
+    loose = NNSolver(warmup_frames=0, max_residual=50.0, fallback="correct")
+    r = loose.solve(sim.last_system)
+    assert r.iterations == 1 and not r.corrected
+
+
+def test_guard_catches_inputs_far_outside_the_training_range(compose_sim_cfg):
+    """u* a thousand times larger than anything trained on: the prediction's residual is
+    far off, the guard corrects it to the bound; an unguarded run stops naming the frame."""
+    sim = build_simulation(compose_sim_cfg("scene=dam_obstacles", "resolution=24"),
+                           solver=NNSolver(warmup_frames=0, max_residual=0.1, fallback="correct"),
+                           capture=RECORD_FIELDS)
+    sim.advance_frame()
+    s = sim.last_system
+    s.extras["u_star"] = 1e3 * s.extras["u_star"]
+    raw = s.relative_residual(sim.solver.predict(s))
+    r = sim.solver.solve(s)
+    assert raw > 0.1 and r.corrected and r.residual <= 0.1
+    s.extras["u_star"] = np.full_like(s.extras["u_star"], np.nan)
+    r = sim.solver.solve(s)
+    assert np.all(np.isfinite(r.p)) and r.corrected and r.residual <= 0.1
+    with pytest.raises(SimulationError, match="frame"):
+        NNSolver(warmup_frames=0, max_residual=0.1).solve(s)
+
+
+@pytest.mark.parametrize("opts,key", [({"fallback": "retry"}, "solver.fallback"),
+                                      ({"max_residual": 0}, "solver.max_residual")])
+def test_bad_guard_options_are_refused(opts, key):
+    with pytest.raises(ConfigError, match=key):
+        NNSolver(**opts)

@@ -41,13 +41,21 @@ def parse_solver(entry: str, nn_opts: dict):
         ckpt = spec.split("@", 1)[1] if "@" in spec else None
         return label or "hybrid", {"name": "hybrid", "checkpoint": ckpt,
                                    **{k: v for k, v in nn_opts.items()
-                                      if k not in ("max_residual", "fallback")}}
+                                      if k not in ("max_residual", "fallback", "guard_bound")}}
+    if spec.startswith("guarded"):  # guarded (shipped network) or guarded@PATH.ckpt
+        ckpt = spec.split("@", 1)[1] if "@" in spec else None
+        guard = OmegaConf.load(Path(CONF_DIR) / "solver" / "nn_guarded.yaml")
+        return label or "guarded", {**nn_opts, "name": "nn", "checkpoint": ckpt,
+                                    "fallback": guard.fallback,
+                                    "max_residual": nn_opts.get("guard_bound")
+                                    or guard.max_residual}
     if spec == "nn" or spec.endswith(".ckpt"):
         ckpt = None if spec == "nn" else spec
         name = label or ("nn" if ckpt is None else Path(spec).parent.parent.name or Path(spec).stem)
-        return name, {"name": "nn", "checkpoint": ckpt, **nn_opts}
-    raise ConfigError("solvers", entry, f"one of {list(CLASSICAL)}, nn, or a path to a .ckpt "
-                      "(optionally LABEL:SPEC)")
+        return name, {"name": "nn", "checkpoint": ckpt,
+                      **{k: v for k, v in nn_opts.items() if k != "guard_bound"}}
+    raise ConfigError("solvers", entry, f"one of {list(CLASSICAL)}, nn, guarded[@PATH], "
+                      "hybrid[@PATH], or a path to a .ckpt (optionally LABEL:SPEC)")
 
 
 def run_one(cfg, label, solver, run_dir, render_frames):
@@ -98,6 +106,7 @@ def summarise(label, rows, status, ckpt):
             "volume_ratio_min": min((float(r["volume_ratio"]) for r in later), default=1.0),
             "solve_ms_per_frame": mean("solve_ms"), "step_ms_per_frame": mean("step_ms"),
             "pcg_fallbacks": sum(int(r["pcg_fallbacks"]) for r in later),
+            "nn_corrections": sum(int(r["nn_corrections"]) for r in later),
             "checkpoint": ckpt or ""}
 
 
@@ -108,7 +117,7 @@ def write_tables(summary, run_dir):
         w.writeheader()
         w.writerows(summary)
     cols = ["solver", "frames", "div_mean_abs", "volume_ratio_final", "volume_ratio_min",
-            "solve_ms_per_frame", "step_ms_per_frame", "pcg_fallbacks", "status"]
+            "solve_ms_per_frame", "step_ms_per_frame", "pcg_fallbacks", "nn_corrections", "status"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for s in summary:
         cells = [f"{s[c]:.4g}" if isinstance(s[c], float) else str(s[c]) for c in cols]

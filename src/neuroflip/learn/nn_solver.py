@@ -5,7 +5,12 @@ pressure; after that every step builds the features of every FLUID cell with
 the same kernel as training, runs one batched forward pass and hands p_hat
 back. The relative residual of the prediction is measured (one stencil pass):
 a NaN/inf, or a residual above ``max_residual``, stops the run with the frame
-named, or (``fallback: pcg``) that step is re-solved by PCG and counted.
+named (``fallback: error``), or that step is re-solved by PCG from zero
+(``fallback: pcg``), or -- the guarded mode, ``fallback: correct`` -- PCG starts
+from the network's pressure and iterates until the residual meets
+``max_residual``, so a user buys back accuracy with a few iterations. Fallbacks
+and corrections are counted (metrics columns ``pcg_fallbacks``,
+``nn_corrections``).
 """
 
 from __future__ import annotations
@@ -46,8 +51,10 @@ class NNSolver(PressureSolver):
         if features is not None and features != self.variant:
             raise ConfigError("solver.features", features, f"the checkpoint's own variant "
                               f"({self.variant}); {path} was trained with it")
-        if fallback not in ("error", "pcg"):
-            raise ConfigError("solver.fallback", fallback, "error or pcg")
+        if fallback not in ("error", "pcg", "correct"):
+            raise ConfigError("solver.fallback", fallback, "error, pcg or correct")
+        if not float(max_residual) > 0:
+            raise ConfigError("solver.max_residual", max_residual, "a number > 0")
         self.net = self.module.net.to(device).eval()
         self.device = device
         self.checkpoint = str(path)
@@ -58,7 +65,10 @@ class NNSolver(PressureSolver):
         self.max_residual = float(max_residual)
         self.fallback = fallback
         self.pcg = PCGSolver(tol=pcg_tol)
+        # the guard's correction: PCG from p_hat until the residual meets the bound
+        self.corrector = PCGSolver(tol=self.max_residual)
         self.fallbacks = 0
+        self.corrections = 0
         self.name = f"nn:{path.stem}" if checkpoint else "nn"
         self.last_timing = {}
 
@@ -92,6 +102,10 @@ class NNSolver(PressureSolver):
         res = system.relative_residual(p) if np.all(np.isfinite(p)) else np.inf
         if np.isfinite(res) and res <= self.max_residual:
             return p, 1, res, True
+        if self.fallback == "correct":
+            self.corrections += 1
+            q, it, r, ok = self.corrector._solve(system, p if np.isfinite(res) else None)
+            return q, 1 + it, r, ok
         if self.fallback == "pcg":
             self.fallbacks += 1
             q, it, r, ok = self.pcg._solve(system, x0)
@@ -101,9 +115,10 @@ class NNSolver(PressureSolver):
                               f"beyond solver.max_residual={self.max_residual}")
 
     def solve(self, system, x0=None) -> SolveResult:
-        before = self.fallbacks
+        before, corrected = self.fallbacks, self.corrections
         r = super().solve(system, x0)
         r.fallback = self.fallbacks > before
+        r.corrected = self.corrections > corrected
         return r
 
 

@@ -257,6 +257,7 @@ class Simulation:
         iters = 0
         residual = 0.0
         fallbacks = 0
+        corrections = 0
         substeps = 0
         dt = 0.0
         while t_end - self.time > 1e-9 * max(1.0, t_end):
@@ -274,11 +275,13 @@ class Simulation:
             iters += result.iterations
             residual = max(residual, result.residual)
             fallbacks += int(result.fallback)
+            corrections += int(result.corrected)
         self.frame += 1
         self.time = t_end
         row = self.metrics()
         row.update(frame=self.frame, substeps=substeps, dt=dt, solver_iters=iters,
                    solver_residual=residual, solve_ms=solve_ms, pcg_fallbacks=fallbacks,
+                   nn_corrections=corrections,
                    step_ms=(time.perf_counter() - t0) * 1e3)
         return row
 
@@ -306,10 +309,11 @@ class Simulation:
             "solver_iters": 0, "solver_residual": 0.0, "solve_ms": 0.0, "step_ms": 0.0,
             "div_mean_abs": dmean, "div_max_abs": dmax, "volume": vol,
             "volume_ratio": vol / self.volume0 if self.volume0 > 0 else float("nan"),
-            "kinetic_energy": self.kinetic_energy(), "pcg_fallbacks": 0,
+            "kinetic_energy": self.kinetic_energy(), "pcg_fallbacks": 0, "nn_corrections": 0,
         }
 
 
 METRIC_COLUMNS = ["frame", "time", "substeps", "dt", "fluid_cells", "particles", "solver",
                   "solver_iters", "solver_residual", "solve_ms", "step_ms", "div_mean_abs",
-                  "div_max_abs", "volume", "volume_ratio", "kinetic_energy", "pcg_fallbacks"]
+                  "div_max_abs", "volume", "volume_ratio", "kinetic_energy", "pcg_fallbacks",
+                  "nn_corrections"]

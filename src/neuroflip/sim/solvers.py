@@ -33,6 +33,7 @@ class SolveResult:
     ms: float
     converged: bool = True
     fallback: bool = False  # a learned solver handed this step to PCG
+    corrected: bool = False  # a guarded learned solver corrected this step with PCG
 
 
 class PressureSolver:
