@@ -51,3 +51,30 @@ restrictions:        # neuroflip-bench task=restrictions: sim.active_region on a
   resolution: 64
   warmup_frames: 10
   frames: 10
+
+pareto:              # neuroflip-bench task=pareto: run time against error for every solver
+  scene: dam_obstacles
+  resolution: 32
+  warmup_frames: 12  # past the networks' 8 PCG frames
+  systems: 4         # identical systems, one every `every` frames after the warm-up
+  every: 5
+  repeats: 3         # solve times are the median of this many solves
+  reference_tol: 1.0e-8
+  pcg_tols: [1.0e-1, 1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6]   # cold and warm-started
+  jacobi_iters: [10, 50, 200, 1000]
+  gs_iters: [10, 50, 200, 500]
+  networks: [nn]     # nn = the shipped network, or LABEL:PATH.ckpt; the first is also dialled:
+  guard_bounds: [0.5, 0.2, 0.1, 0.05]   # guarded NN (PCG correction to the bound)
+  hybrid_iters: [1, 2, 4, 8]            # the network's guess then k PCG iterations
+  hybrid_tols: [1.0e-5]                 # ... or PCG to a tolerance
+  peer_tols: [1.0e-3, 1.0e-5]           # scipy CG and pyamg SA-CG
+  loop: true         # also run every setting in the loop for (c) volume drift
+  loop_frames: 120
+  tensorboard: true
+  figures_dir: null  # e.g. docs/figures: copy pareto.md/csv and the plots there
+
+stress:              # neuroflip-bench task=stress: long runs and odd scenes (apps/stress.py)
+  cases: []          # [] = all; or names, e.g. [tank_pcg, closed_full_tank]
+  families: 100      # randomized scenes of the random_families case
+  frames_scale: 1    # every case's frame count times this (0.1 for a quick look)
+  figures_dir: null  # e.g. docs/figures: copy stress.md and stress_tank.png there

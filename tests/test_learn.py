@@ -129,6 +129,9 @@ def test_checkpoint_of_another_variant_is_refused(tiny, tmp_path):
     e = tmp_path / "resume"
     with pytest.raises(TrainConfigError, match="features=beta .*features=beta2"):
         train(train_cfg(e, tiny, "features=beta2", f"ckpt_path={d}/checkpoints/last.ckpt"), e)
+    with pytest.raises(TrainConfigError, match="model.layers=4 in the checkpoint, 3 in"):
+        train(train_cfg(e, tiny, "features=beta", "model.layers=3",
+                        f"ckpt_path={d}/checkpoints/last.ckpt"), e)
 
 
 def _copy_dataset(tiny, dst):

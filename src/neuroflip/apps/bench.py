@@ -366,6 +366,24 @@ def bench_restrictions(cfg: DictConfig, run_dir: Path) -> dict:
 TASKS["restrictions"] = (bench_restrictions, "restrictions.json")
 
 
+def _pareto(cfg, run_dir):
+    from neuroflip.apps.pareto import bench_pareto
+
+    return bench_pareto(cfg, run_dir)
+
+
+TASKS["pareto"] = (_pareto, "pareto.json")
+
+
+def _stress(cfg, run_dir):
+    from neuroflip.apps.stress import bench_stress
+
+    return bench_stress(cfg, run_dir)
+
+
+TASKS["stress"] = (_stress, "stress.json")
+
+
 @hydra.main(config_path=CONF_DIR, config_name="bench", version_base="1.3")
 def _main(cfg: DictConfig):
     run_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -384,6 +402,8 @@ def _main(cfg: DictConfig):
     path = run_dir / name
     path.write_text(json.dumps(results, indent=2))
     print(f"\nwrote {path}")
+    if results.get("failed"):  # the stress suite: a failed required case fails the command
+        sys.exit(1)
 
 
 def main():

@@ -21,7 +21,7 @@ from neuroflip.apps.common import CONF_DIR
 from neuroflip.io.dataset import DatasetError
 from neuroflip.learn.data import FrameDataModule
 from neuroflip.learn.features import VARIANTS
-from neuroflip.learn.model import PressureModule, n_parameters
+from neuroflip.learn.model import ACTIVATIONS, PressureModule, n_parameters
 
 log = logging.getLogger("neuroflip.train")
 
@@ -30,7 +30,9 @@ class TrainConfigError(ValueError):
     pass
 
 
-def check_resume(ckpt_path, features):
+def check_resume(ckpt_path, features, model=None):
+    """A checkpoint to resume must have the config's feature variant (input dimension)
+    and network shape; the message names every key that differs."""
     ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
     hp = ckpt.get("hyper_parameters", {})
     if hp.get("features") != features:
@@ -38,6 +40,12 @@ def check_resume(ckpt_path, features):
             f"ckpt_path={ckpt_path}: trained with features={hp.get('features')} "
             f"(dim {VARIANTS.get(hp.get('features'), '?')}), the config asks for "
             f"features={features} (dim {VARIANTS[features]})")
+    want = {f"model.{k}": model.get(k) for k in ("layers", "width_mult", "activation")} \
+        if model is not None else {}
+    diff = [f"{k}={hp.get(k.split('.', 1)[1])!r} in the checkpoint, {v!r} in the config"
+            for k, v in want.items() if hp.get(k.split(".", 1)[1]) != v]
+    if diff:
+        raise TrainConfigError(f"ckpt_path={ckpt_path}: the network differs: " + "; ".join(diff))
 
 
 def train(cfg: DictConfig, run_dir: Path) -> dict:
@@ -47,8 +55,11 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     variant = cfg.features.name
     if variant not in VARIANTS:
         raise TrainConfigError(f"features.name={variant!r}: one of {sorted(VARIANTS)}")
+    if cfg.model.activation not in ACTIVATIONS:  # before the dataset is read
+        raise TrainConfigError(f"model.activation={cfg.model.activation!r}: one of "
+                               f"{sorted(ACTIVATIONS)}")
     if cfg.ckpt_path:
-        check_resume(cfg.ckpt_path, variant)
+        check_resume(cfg.ckpt_path, variant, cfg.model)
     dm = FrameDataModule(cfg.data.path, variant, cfg.data.batch_frames, cfg.data.num_workers,
                          cfg.data.stats_frames)
     dm.setup()

@@ -1,0 +1,350 @@
+"""neuroflip-bench task=pareto: run time against error for every solver.
+
+Two measurements, both on one scene from the same initial state:
+
+* identical systems -- a PCG run keeps ``systems`` Poisson systems (with every field a
+  network needs and the previous step's pressure for warm starts); every solver setting
+  solves each of them, and we take its solve time against (a) the relative residual,
+  (b) mean |div u| after projection (1/s) and (d) the pressure error
+  ||p - p_ref|| / ||p_ref|| against PCG at ``reference_tol``;
+* in the loop -- every setting simulates ``loop_frames`` frames and gives (c) the volume
+  drift max_f |V_f / V_0 - 1|, and its distance from the volume curve of PCG at
+  ``reference_tol`` (max_f |V_f - V_f^ref| / V_0; a splashing liquid's level-set volume
+  drifts a few percent even under an exact projection, and an error that compresses the
+  liquid can cancel that drift, so the first measure alone can flatter a bad solver),
+  against its mean solve time per frame.
+
+Solve times of the identical systems are per solve times the reference run's substeps
+per frame, so both are "solve ms per frame". Writes pareto.json, pareto.csv, pareto.md,
+one Pareto plot per measure (pareto_<measure>.png) and TensorBoard hparams + figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import shutil
+import statistics
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numba
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from neuroflip.apps.common import build_simulation
+from neuroflip.sim.errors import ConfigError, SimulationError
+from neuroflip.sim.simulation import RECORD_FIELDS
+from neuroflip.sim.solvers import PCGSolver, make_solver
+
+log = logging.getLogger("neuroflip.bench")
+
+MEASURES = [  # key, axis label, x key
+    ("residual", "relative residual ||d - Lp|| / ||d||", "ms_systems"),
+    ("div_mean_abs", "mean |div u| after projection (1/s)", "ms_systems"),
+    ("volume_drift", "volume drift max |V/V0 - 1| in the loop", "ms_loop"),
+    ("volume_error", "max |V/V0 - V_ref/V0| against the PCG 1e-8 run", "ms_loop"),
+    ("pressure_error", "pressure error ||p - p_ref|| / ||p_ref||", "ms_systems"),
+]
+
+
+@dataclass
+class Setting:
+    family: str  # e.g. pcg, warm_pcg, jacobi, nn[beta1], hybrid, guarded, scipy_cg
+    setting: str  # tol=1e-3, iters=50, ...
+    make: object  # () -> a fresh solver
+    warm: bool = False  # on identical systems, start from the previous step's pressure
+    result: dict = field(default_factory=dict)
+
+    @property
+    def label(self):
+        return f"{self.family} {self.setting}".strip()
+
+
+def _networks(p):
+    """pareto.networks entries -> [(label, checkpoint or None)]."""
+    out = []
+    for entry in p.networks:
+        entry = str(entry)
+        if entry == "nn":
+            out.append(("nn", None))
+            continue
+        label, path = entry.split(":", 1) if ":" in entry else (Path(entry).stem, entry)
+        if not Path(path).is_file():
+            raise ConfigError("pareto.networks", entry, "nn or LABEL:PATH of an existing .ckpt")
+        out.append((label, path))
+    if not out:
+        raise ConfigError("pareto.networks", list(p.networks), "at least one network")
+    return out
+
+
+def settings(cfg) -> list[Setting]:
+    """Every solver setting the bench measures, from the pareto section of the config."""
+    from neuroflip.apps.peers import PyAMGSolver, ScipyCGSolver
+    from neuroflip.learn.nn_solver import HybridSolver, NNSolver
+
+    p = cfg.pareto
+    nn = OmegaConf.to_container(cfg.nn, resolve=True)
+    nn_kw = {k: nn[k] for k in ("warmup_frames", "device", "threads", "chunk")}
+    out = []
+    for tol in p.pcg_tols:
+        t = float(tol)
+        out.append(Setting("pcg", f"tol={t:.0e}", lambda t=t: PCGSolver(tol=t)))
+        out.append(Setting("warm_pcg", f"tol={t:.0e}",
+                           lambda t=t: make_solver("warm_pcg", tol=t), warm=True))
+    for name, counts in (("jacobi", p.jacobi_iters), ("gauss_seidel", p.gs_iters)):
+        for k in counts:
+            out.append(Setting(name, f"iters={int(k)}",
+                               lambda name=name, k=int(k): make_solver(name, tol=None,
+                                                                       max_iters=k)))
+    nets = _networks(p)
+    for label, ckpt in nets:
+        fam = "nn" if ckpt is None else f"nn[{label}]"
+        out.append(Setting(fam, "", lambda c=ckpt: NNSolver(
+            checkpoint=c, max_residual=float(nn["max_residual"]), fallback="error", **nn_kw)))
+    dial_label, dial_ckpt = nets[0]
+    suffix = "" if dial_ckpt is None else f"[{dial_label}]"
+    for b in p.guard_bounds:
+        out.append(Setting(f"guarded{suffix}", f"bound={float(b):g}", lambda b=float(b): NNSolver(
+            checkpoint=dial_ckpt, max_residual=b, fallback="correct", **nn_kw)))
+    for k in p.hybrid_iters:
+        out.append(Setting(f"hybrid{suffix}", f"iters={int(k)}", lambda k=int(k): HybridSolver(
+            checkpoint=dial_ckpt, tol=None, iters=k, **nn_kw)))
+    for tol in p.hybrid_tols:
+        out.append(Setting(f"hybrid{suffix}", f"tol={float(tol):.0e}",
+                           lambda t=float(tol): HybridSolver(checkpoint=dial_ckpt, tol=t,
+                                                             **nn_kw)))
+    for tol in p.peer_tols:
+        t = float(tol)
+        out.append(Setting("scipy_cg", f"tol={t:.0e}", lambda t=t: ScipyCGSolver(tol=t)))
+        out.append(Setting("pyamg", f"tol={t:.0e}", lambda t=t: PyAMGSolver(tol=t)))
+    return out
+
+
+def capture_systems(cfg, p):
+    """The reference PCG run: ``systems`` systems spread over the frames after warm-up,
+    each with its warm start (the previous step's pressure, per FLUID cell)."""
+    c = cfg.copy()
+    OmegaConf.update(c, "frames", int(p.warmup_frames + p.systems * p.every))
+    sim = build_simulation(c, solver=PCGSolver(tol=float(cfg.solver.tol)),
+                           capture=RECORD_FIELDS)
+    for _ in range(p.warmup_frames):
+        sim.advance_frame()
+    systems, substeps = [], []
+    for i in range(p.systems * p.every):
+        substeps.append(sim.advance_frame()["substeps"])
+        if i % p.every == 0:
+            s = sim.last_system
+            box = s.extras["p_prev"]
+            c0 = s.cells - s.lo.astype(s.cells.dtype)
+            warm = np.ascontiguousarray(box[c0[:, 0], c0[:, 1], c0[:, 2]], dtype=np.float64)
+            s.frame = 10 ** 6  # past any network's PCG warm-up
+            systems.append((s, warm))
+    return systems, statistics.fmean(substeps)
+
+
+def measure_systems(st: Setting, systems, refs, repeats):
+    solver = st.make()
+    ms, res, div, perr, iters = [], [], [], [], []
+    for (s, warm), pref in zip(systems, refs):
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            r = solver.solve(s, warm.copy() if st.warm else None)
+            ts.append((time.perf_counter() - t0) * 1e3)
+        ms.append(statistics.median(ts))
+        p = np.asarray(r.p, dtype=np.float64)
+        resid = s.d_hat - s.laplacian(p)
+        res.append(s.relative_residual(p))
+        div.append(float(np.abs(resid).mean() / s.dt))
+        perr.append(float(np.linalg.norm(p - pref) / max(np.linalg.norm(pref), 1e-300)))
+        iters.append(r.iterations)
+    return {"ms_per_solve": statistics.fmean(ms), "residual": statistics.fmean(res),
+            "div_mean_abs": statistics.fmean(div), "pressure_error": statistics.fmean(perr),
+            "iterations": statistics.fmean(iters)}
+
+
+def measure_loop(st: Setting, cfg, frames, reference=None):
+    c = cfg.copy()
+    OmegaConf.update(c, "frames", int(frames))
+    sim = build_simulation(c, solver=st.make())
+    rows, status = [], "ok"
+    try:
+        for _ in range(frames):
+            rows.append(sim.advance_frame())
+    except SimulationError as e:
+        status = f"failed at frame {sim.frame + 1}: {e.stage}"
+    vr = [float(r["volume_ratio"]) for r in rows]
+    drift = max((abs(v - 1.0) for v in vr), default=float("nan"))
+    verr = max((abs(a - b) for a, b in zip(vr, reference or [])), default=float("nan"))
+    return {"volume_ratios": vr,
+            "volume_error": verr if status == "ok" and reference else float("nan"),
+            "ms_loop": statistics.fmean(r["solve_ms"] for r in rows) if rows else float("nan"),
+            "volume_drift": drift if status == "ok" else float("nan"),
+            "volume_ratio_final": vr[-1] if vr else float("nan"),
+            "loop_frames": len(rows), "loop_status": status,
+            "corrections": sum(int(r["nn_corrections"]) for r in rows),
+            "fallbacks": sum(int(r["pcg_fallbacks"]) for r in rows)}
+
+
+def pareto_front(xs, ys):
+    """Indices of the points no other point beats on both axes, by increasing x."""
+    pts = sorted((x, y, i) for i, (x, y) in enumerate(zip(xs, ys))
+                 if math.isfinite(x) and math.isfinite(y))
+    front, best = [], math.inf
+    for _x, y, i in pts:
+        if y < best:
+            front.append(i)
+            best = y
+    return front
+
+
+def plot_measure(rows, key, ylabel, xkey, title, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8.6, 4.6), dpi=120)
+    families = list(dict.fromkeys(r["family"] for r in rows))
+    cmap = plt.get_cmap("tab10")
+    markers = "os^vDP*Xhp<>"
+    for i, fam in enumerate(families):
+        rs = [r for r in rows if r["family"] == fam and math.isfinite(r[key])
+              and math.isfinite(r[xkey]) and r[key] > 0]
+        if not rs:
+            continue
+        x = [r[xkey] for r in rs]
+        y = [r[key] for r in rs]
+        ax.plot(x, y, marker=markers[i % len(markers)], ms=5, lw=1, color=cmap(i % 10),
+                label=fam, ls="-" if len(rs) > 1 else "none")
+        for r in rs:
+            if r["setting"]:
+                ax.annotate(r["setting"].split("=")[-1], (r[xkey], r[key]), fontsize=6,
+                            xytext=(3, 2), textcoords="offset points", color=cmap(i % 10))
+    ok = [r for r in rows if r[key] > 0]
+    front = pareto_front([r[xkey] for r in ok], [r[key] for r in ok])
+    if front:
+        fx = [ok[i][xkey] for i in front]
+        fy = [ok[i][key] for i in front]
+        ax.step(fx, fy, where="post", color="grey", lw=2.5, alpha=0.35, zorder=0,
+                label="Pareto front")
+    failed = [r["label"] for r in rows if not math.isfinite(r[key])]
+    if failed:
+        ax.text(0.01, 0.01, "not shown (failed / no value): " + ", ".join(failed),
+                transform=ax.transAxes, fontsize=6, va="bottom", wrap=True)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("pressure solve, ms per frame" + (" (in the loop)" if xkey == "ms_loop"
+                                                     else " (identical systems)"))
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    fig.savefig(path)
+    return fig
+
+
+CSV_KEYS = ["family", "setting", "label", "ms_systems", "ms_per_solve", "iterations",
+            "residual", "div_mean_abs", "pressure_error", "ms_loop", "volume_drift", "volume_error",
+            "volume_ratio_final", "loop_frames", "loop_status", "corrections", "fallbacks"]
+
+
+def write_outputs(rows, p, title, run_dir):
+    with open(run_dir / "pareto.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_KEYS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    head = ("| solver | setting | solve ms/frame | residual | mean div (1/s) | p error | "
+            "loop ms/frame | volume drift | volume vs ref | loop |")
+    lines = [title.replace("\n", "; "), "", head, "|" + "---|" * 10]
+    for r in rows:
+        lines.append(f"| {r['family']} | {r['setting']} | {r['ms_systems']:.2f} | "
+                     f"{r['residual']:.2e} | {r['div_mean_abs']:.2e} | "
+                     f"{r['pressure_error']:.2e} | {r.get('ms_loop', float('nan')):.2f} | "
+                     f"{r.get('volume_drift', float('nan')):.4f} | "
+                     f"{r.get('volume_error', float('nan')):.4f} | {r.get('loop_status', '-')} |")
+    (run_dir / "pareto.md").write_text("\n".join(lines) + "\n")
+    figs = {}
+    for key, ylabel, xkey in MEASURES:
+        if xkey == "ms_loop" and not p.loop:
+            continue
+        figs[key] = plot_measure(rows, key, ylabel, xkey, title, run_dir / f"pareto_{key}.png")
+    if p.tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+
+        for r in rows:
+            w = SummaryWriter(str(run_dir / "tb" / r["label"].replace(" ", "_")))
+            metrics = {f"pareto/{k}": float(r[k]) for k in CSV_KEYS
+                       if isinstance(r.get(k), float) and math.isfinite(r[k])}
+            w.add_hparams({"family": r["family"], "setting": r["setting"] or "-"}, metrics,
+                          run_name=".")
+            w.close()
+        w = SummaryWriter(str(run_dir / "tb" / "figures"))
+        for key, fig in figs.items():
+            w.add_figure(f"pareto/{key}", fig)
+        w.close()
+    import matplotlib.pyplot as plt
+
+    for fig in figs.values():
+        plt.close(fig)
+    if p.figures_dir:
+        dst = Path(p.figures_dir)
+        dst.mkdir(parents=True, exist_ok=True)
+        for name in ["pareto.md", "pareto.csv"] + [f"pareto_{k}.png" for k in figs]:
+            shutil.copy(run_dir / name, dst / name)
+        print(f"copied the Pareto table and plots to {dst}/")
+
+
+def bench_pareto(cfg: DictConfig, run_dir: Path) -> dict:
+    from neuroflip.apps.bench import with_scene
+
+    p = cfg.pareto
+    c = with_scene(cfg, p.scene, "pareto.scene")
+    OmegaConf.update(c, "resolution", int(p.resolution))
+    numba.set_num_threads(max(cfg.thread_counts))
+    todo = settings(cfg)  # every solver and checkpoint is built once here: bad ones fail early
+    for st in todo:
+        st.make()
+    systems, substeps = capture_systems(c, p)
+    ref = PCGSolver(tol=float(p.reference_tol), max_iters=20000)
+    refs = [ref.solve(s).p for s, _ in systems]
+    n = int(statistics.median(s.n for s, _ in systems))
+    title = (f"{p.scene} R={p.resolution}: {len(systems)} identical systems (median {n} FLUID "
+             f"cells, {substeps:.1f} substeps/frame)" +
+             (f"\nvolume drift: {p.loop_frames} frames in the loop" if p.loop else ""))
+    print(title)
+    reference = None
+    if p.loop:  # the volume curve every setting is compared with
+        ref_run = measure_loop(Setting("pcg", "reference", lambda: PCGSolver(
+            tol=float(p.reference_tol), max_iters=20000)), c, int(p.loop_frames))
+        reference = ref_run["volume_ratios"]
+        print(f"reference PCG {float(p.reference_tol):.0e} in the loop: volume drift "
+              f"{ref_run['volume_drift']:.4f}, final volume ratio "
+              f"{ref_run['volume_ratio_final']:.4f}")
+    rows = []
+    bar = tqdm(todo, desc="pareto", unit="setting", file=sys.stderr, disable=not cfg.progress)
+    for st in bar:
+        bar.set_postfix_str(st.label)
+        r = {"family": st.family, "setting": st.setting, "label": st.label}
+        r.update(measure_systems(st, systems, refs, int(p.repeats)))
+        r["ms_systems"] = r["ms_per_solve"] * substeps
+        if p.loop:
+            r.update(measure_loop(st, c, int(p.loop_frames), reference))
+            r.pop("volume_ratios")
+        rows.append(r)
+        tqdm.write(f"{st.label:24s} {r['ms_systems']:8.2f} ms/frame  res {r['residual']:.2e}  "
+                   f"div {r['div_mean_abs']:.2e}  p err {r['pressure_error']:.2e}" +
+                   (f"  | loop {r['ms_loop']:8.2f} ms/frame drift {r['volume_drift']:.4f}"
+                    f" vs ref {r['volume_error']:.4f} {r['loop_status']}" if p.loop else ""),
+                   file=sys.stdout)
+    bar.close()
+    write_outputs(rows, p, title, run_dir)
+    print("\n" + (run_dir / "pareto.md").read_text())
+    return {"title": title, "substeps_per_frame": substeps, "median_fluid_cells": n,
+            "rows": rows}

@@ -1,0 +1,295 @@
+"""neuroflip-bench task=stress: long runs and odd scenes that must not blow up.
+
+Every case runs a scene with one solver and judges the run by explicit checks:
+no NaN/inf (the simulator itself stops on one, naming frame and stage), the
+level-set volume within a band of the initial volume, and the kinetic energy
+per unit mass of liquid below ``g * H + v_wall^2`` (what falling the domain's
+whole height, plus moving at the walls' peak speed, could give it; a blow-up
+passes this within a few frames). A case may instead expect the run to stop
+cleanly (a CFL bound that cannot be met). ``tests/test_stress.py`` runs the same
+cases, smaller, in every CI run and at full size under the ``slow`` marker.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from neuroflip.apps.common import build_simulation, solver_from_config
+from neuroflip.sim.errors import SimulationError
+from neuroflip.sim.families import FAMILIES, make_scene
+from neuroflip.sim.particles import max_speed
+
+
+@dataclass
+class Case:
+    name: str
+    what: str
+    scene: object  # a conf/scene name or a scene dict
+    solver: str = "pcg"  # a conf/solver name
+    resolution: int = 24
+    frames: int = 60
+    sim: dict = field(default_factory=dict)  # sim.* overrides
+    volume: tuple | None = (0.9, 1.1)  # volume_ratio band, or None (not judged)
+    expect: str = "runs"  # runs | stops (a clean SimulationError at stage `stage`)
+    stage: str = ""
+    min_corrections: int = 0  # the guard must have acted at least this often
+    required: bool = True  # False: shown for comparison, not judged
+    scene_keys: dict = field(default_factory=dict)  # scene.* overrides
+
+
+def _box(lo, hi):
+    return {"shape": "box", "min": list(lo), "max": list(hi)}
+
+
+def _scene(name, size, liquid, obstacles=(), open_sides=(), fps=60):
+    return {"name": name, "size": list(size), "resolution": 24, "fps": fps, "frames": 60,
+            "liquid": list(liquid), "obstacles": list(obstacles),
+            "open_sides": list(open_sides), "motion": None}
+
+
+def droplet_scene(resolution):
+    """Sub-cell droplets in the air and a sheet one cell thick, over a shallow pool."""
+    dx = 1.0 / resolution
+    rng = np.random.default_rng(7)
+    drops = [{"shape": "sphere", "center": [round(float(x), 4) for x in c],
+              "radius": round(0.6 * dx, 5)}
+             for c in rng.uniform([0.1, 0.45, 0.1], [0.9, 0.9, 0.9], size=(12, 3))]
+    sheet = _box([0.2, 0.35, 0.2], [0.8, 0.35 + dx, 0.8])
+    return _scene("droplets_and_sheet", [1, 1, 1], [_box([0, 0, 0], [1, 0.15, 1]), sheet]
+                  + drops)
+
+
+CASES = [
+    Case("tank_pcg", "reciprocating tank, 3000 frames, PCG", "reciprocating_tank", "pcg",
+         24, 3000),
+    Case("tank_guarded_nn", "reciprocating tank, 3000 frames, guarded NN",
+         "reciprocating_tank", "nn_guarded", 24, 3000),
+    Case("tank_raw_nn", "reciprocating tank, raw NN (no guard), for comparison",
+         "reciprocating_tank", "nn", 24, 600, required=False),
+    # at 10 frames/s the CFL bound, not the frame rate, sets every substep
+    Case("cfl_1", "dam break at 10 fps, substeps at the CFL bound (cfl = 1)", "dam_break",
+         "pcg", 32, 25, {"cfl": 1.0}, scene_keys={"fps": 10}),
+    # beyond the bound the question is stability; the volume lost grows with the step, so
+    # its band is wider there
+    Case("cfl_2", "the same, substeps twice the CFL bound (cfl = 2)", "dam_break", "pcg", 32,
+         25, {"cfl": 2.0}, (0.8, 1.2), scene_keys={"fps": 10}),
+    Case("cfl_4", "the same, substeps four times the CFL bound (cfl = 4)", "dam_break", "pcg",
+         32, 25, {"cfl": 4.0}, (0.8, 1.2), scene_keys={"fps": 10}),
+    Case("cfl_not_met", "the same with one substep per frame allowed: must stop cleanly",
+         "dam_break", "pcg", 32, 25, {"max_substeps": 1}, None, "stops", "cfl",
+         scene_keys={"fps": 10}),
+    Case("closed_full_tank", "closed tank full of liquid (singular system)",
+         _scene("closed_full_tank", [1, 1, 1], [_box([0, 0, 0], [1, 1, 1])]), "pcg", 16, 60,
+         volume=(0.99, 1.01)),
+    Case("droplets_and_sheet", "12 sub-cell droplets and a one-cell sheet", "droplets",
+         "pcg", 32, 60, volume=None),
+    Case("no_liquid", "a scene with no liquid, one obstacle",
+         _scene("no_liquid", [1, 1, 1], [], [_box([0.4, 0, 0.4], [0.6, 0.3, 0.6])]),
+         "pcg", 16, 20, volume=None),
+    Case("every_wall", "liquid touching all six walls (a pool and a block on the ceiling)",
+         _scene("every_wall", [1, 1, 1], [_box([0, 0, 0], [1, 0.35, 1]),
+                                          _box([0.3, 0.6, 0.3], [0.7, 1, 0.7])]),
+         "pcg", 24, 90, volume=(0.85, 1.15)),
+    Case("random_families", "100 randomized training-family scenes (50 per family)",
+         "families", "pcg", 16, 12, volume=(0.8, 1.2)),
+    Case("nn_out_of_range", "resting tank, p_hat far beyond the training range, guarded NN",
+         "hydrostatic", "nn_guarded", 24, 60, volume=(0.97, 1.03), min_corrections=1),
+    Case("nn_out_of_range_raw", "the same tank with the raw NN, for comparison",
+         "hydrostatic", "nn", 24, 60, volume=(0.97, 1.03), required=False),
+]
+
+
+def _scene_cfg(cfg, scene, resolution):
+    from neuroflip.apps.bench import with_scene
+
+    if isinstance(scene, str):
+        c = with_scene(cfg, scene, "stress.cases")
+    else:
+        c = cfg.copy()
+        OmegaConf.update(c, "scene", scene, merge=False)
+    OmegaConf.update(c, "resolution", int(resolution))
+    return c
+
+
+def _solver(name):
+    from neuroflip.apps.common import CONF_DIR
+
+    conf = OmegaConf.load(Path(CONF_DIR) / "solver" / f"{name}.yaml")
+    if "defaults" in conf:  # nn_guarded: nn.yaml with its own keys over it
+        base = OmegaConf.load(Path(CONF_DIR) / "solver" / f"{conf.defaults[0]}.yaml")
+        conf = OmegaConf.merge(base, {k: v for k, v in conf.items() if k != "defaults"})
+    return solver_from_config(conf)
+
+
+def _energy_bound(sim):
+    """g * H + v_wall^2 per unit mass (J/kg)."""
+    H = float(sim.extent[1])
+    m = sim.spec.motion
+    v_wall = 2 * math.pi * float(m["amplitude"]) / float(m["period"]) if m else 0.0
+    return sim.params.gravity * H + v_wall ** 2
+
+
+def run_scene(cfg, scene, case: Case, frames):
+    """One simulation of a case; its rows and how it ended."""
+    c = _scene_cfg(cfg, scene, case.resolution)
+    OmegaConf.update(c, "frames", int(frames))
+    for k, v in case.sim.items():
+        OmegaConf.update(c, f"sim.{k}", v)
+    for k, v in case.scene_keys.items():
+        OmegaConf.update(c, f"scene.{k}", v)
+    sim = build_simulation(c, solver=_solver(case.solver))
+    rows, error = [sim.metrics()], None
+    try:
+        for _ in range(frames):
+            row = sim.advance_frame()
+            # the Courant number the last substep took (particle speed after it)
+            row["courant"] = max_speed(sim.vel) * row["dt"] / sim.dx
+            rows.append(row)
+    except SimulationError as e:
+        error = e
+    return sim, rows, error
+
+
+def judge(case: Case, runs):
+    """runs: [(sim, rows, error)] -> the case's row of the stress table."""
+    problems, vmin, vmax, e_ratio, frames, corr = [], math.inf, -math.inf, 0.0, 0, 0
+    courant = 0.0
+    for sim, rows, error in runs:
+        frames += len(rows) - 1
+        courant = max([courant] + [r["courant"] for r in rows[1:]])
+        corr += sum(int(r["nn_corrections"]) for r in rows)
+        if case.expect == "stops":
+            if error is None:
+                problems.append(f"{sim.spec.name}: ran on, expected a clean stop")
+            elif error.stage != case.stage:
+                problems.append(f"{sim.spec.name}: stopped at '{error.stage}'")
+            continue
+        if error is not None:
+            problems.append(f"{sim.spec.name}: {error}")
+        if not (np.isfinite(sim.pos).all() and np.isfinite(sim.vel).all()):
+            problems.append(f"{sim.spec.name}: non-finite particles")
+        mass = sim.params.rho * sim.dx ** 3 / 8.0 * max(sim.pos.shape[0], 1)
+        ke = max(float(r["kinetic_energy"]) for r in rows) / mass
+        e_ratio = max(e_ratio, ke / _energy_bound(sim))
+        vr = [float(r["volume_ratio"]) for r in rows if math.isfinite(float(r["volume_ratio"]))]
+        if vr:
+            vmin, vmax = min(vmin, min(vr)), max(vmax, max(vr))
+    if case.expect == "runs":
+        if e_ratio > 1.0:
+            problems.append(f"kinetic energy {e_ratio:.2f}x the bound")
+        if case.volume and vmin <= vmax and not (case.volume[0] <= vmin and
+                                                 vmax <= case.volume[1]):
+            problems.append(f"volume ratio [{vmin:.3f}, {vmax:.3f}] outside "
+                            f"[{case.volume[0]}, {case.volume[1]}]")
+        if corr < case.min_corrections:
+            problems.append(f"the guard corrected {corr} steps, expected >= "
+                            f"{case.min_corrections}")
+    verdict = "pass" if not problems else ("FAIL" if case.required else "fails (not judged)")
+    return {"case": case.name, "what": case.what, "solver": case.solver,
+            "resolution": case.resolution, "runs": len(runs), "frames": frames,
+            "volume_min": vmin if vmin <= vmax else float("nan"),
+            "volume_max": vmax if vmin <= vmax else float("nan"),
+            "energy_over_bound": e_ratio, "courant_max": courant, "corrections": corr,
+            "verdict": verdict,
+            "required": case.required, "problems": problems[:5]}
+
+
+def run_case(cfg, case: Case, families_count=100, frames=None):
+    frames = int(frames or case.frames)
+    t0 = time.perf_counter()
+    if case.scene == "families":
+        runs = []
+        for i in range(families_count):
+            fam = FAMILIES[i % len(FAMILIES)]
+            scene = make_scene(fam, i // len(FAMILIES), case.resolution, frames)
+            runs.append(run_scene(cfg, scene, case, frames))
+    elif case.scene == "droplets":
+        runs = [run_scene(cfg, droplet_scene(case.resolution), case, frames)]
+    else:
+        runs = [run_scene(cfg, case.scene, case, frames)]
+    row = judge(case, runs)
+    row["seconds"] = time.perf_counter() - t0
+    row["series"] = {r[0].spec.name: r[1] for r in runs} if len(runs) == 1 else {}
+    return row
+
+
+def write_table(rows, path):
+    head = ("| case | solver | R | frames | volume ratio min..max | KE / bound | "
+            "max Courant | guard corrections | result |")
+    lines = [head, "|" + "---|" * 9]
+    for r in rows:
+        vol = (f"{r['volume_min']:.3f}..{r['volume_max']:.3f}"
+               if math.isfinite(r["volume_min"]) else "-")
+        res = r["verdict"] + ("" if not r["problems"] else ": " + "; ".join(r["problems"]))
+        lines.append(f"| {r['what']} | {r['solver']} | {r['resolution']} | {r['frames']} | "
+                     f"{vol} | {r['energy_over_bound']:.3f} | {r['courant_max']:.2f} | "
+                     f"{r['corrections']} | {res} |")
+    path.write_text("\n".join(lines) + "\n")
+    return path.read_text()
+
+
+def plot_tank(rows, path):
+    import matplotlib.pyplot as plt
+
+    from neuroflip.viz.curves import plot_curves
+
+    series = {r["solver"]: next(iter(r["series"].values())) for r in rows
+              if r["case"].startswith("tank_") and r["series"]}
+    if not series:
+        return
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), dpi=120)
+    plot_curves(series, "volume_ratio", "volume / initial volume", ax=axes[0],
+                title="reciprocating tank: volume")
+    plot_curves(series, "kinetic_energy", "kinetic energy (J)", ax=axes[1],
+                title="reciprocating tank: kinetic energy")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def bench_stress(cfg, run_dir: Path) -> dict:
+    import shutil
+
+    s = cfg.stress
+    names = [c.name for c in CASES]
+    chosen = list(s.cases) if s.cases else names
+    unknown = [n for n in chosen if n not in names]
+    if unknown:
+        from neuroflip.sim.errors import ConfigError
+
+        raise ConfigError("stress.cases", unknown, f"names from {names}")
+    rows = []
+    for case in (c for c in CASES if c.name in chosen):
+        frames = int(s.frames_scale * case.frames) if s.frames_scale != 1 else None
+        row = run_case(cfg, case, int(s.families), frames)
+        rows.append(row)
+        print(f"{case.name:20s} {row['verdict']:18s} {row['frames']:6d} frames  "
+              f"volume {row['volume_min']:.3f}..{row['volume_max']:.3f}  KE/bound "
+              f"{row['energy_over_bound']:.3f}  Courant {row['courant_max']:.2f}  "
+              f"corrections {row['corrections']}  "
+              f"({row['seconds']:.1f} s)" + ("" if not row["problems"] else
+                                             "  " + "; ".join(row["problems"])))
+        sys.stdout.flush()
+    table = write_table(rows, run_dir / "stress.md")
+    plot_tank(rows, run_dir / "stress_tank.png")
+    print("\n" + table)
+    if s.figures_dir:
+        dst = Path(s.figures_dir)
+        dst.mkdir(parents=True, exist_ok=True)
+        for name in ("stress.md", "stress_tank.png"):
+            if (run_dir / name).exists():
+                shutil.copy(run_dir / name, dst / name)
+        print(f"copied the stress table and the tank figure to {dst}/")
+    failed = [r["case"] for r in rows if r["verdict"] == "FAIL"]
+    if failed:
+        print(f"stress cases that failed: {failed}")
+    for r in rows:
+        r.pop("series")
+    return {"rows": rows, "failed": failed}
