@@ -1,4 +1,5 @@
-"""Skipping what a scene does not need changes nothing: the active box gives the same run."""
+"""Skipping what a scene does not need changes nothing: the active box, and solving over
+FLUID cells only, give the same run as the whole grid."""
 
 import numpy as np
 import pytest
@@ -20,3 +21,23 @@ def test_active_region_off_gives_the_same_frames(compose_sim_cfg, scene):
     for a, b in zip(r0, r1):
         assert a["fluid_cells"] == b["fluid_cells"]
         assert a["volume"] == pytest.approx(b["volume"], rel=1e-12)
+
+
+@pytest.mark.parametrize("solver", ["pcg", "gauss_seidel"])
+def test_fluid_only_off_gives_the_same_frames(compose_sim_cfg, solver):
+    runs = []
+    for restricted in (True, False):
+        sim = build_simulation(compose_sim_cfg("scene=two_balls", "resolution=24",
+                                               f"solver={solver}",
+                                               f"sim.active_region={restricted}",
+                                               f"sim.fluid_only={restricted}"))
+        rows = [sim.advance_frame() for _ in range(8)]
+        runs.append((sim.pos.copy(), sim.vel.copy(), rows))
+    (p0, v0, r0), (p1, v1, r1) = runs
+    # the same arithmetic but for the order of the parallel sums over longer vectors
+    np.testing.assert_allclose(p0, p1, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(v0, v1, rtol=0, atol=1e-7)
+    for a, b in zip(r0, r1):
+        assert a["fluid_cells"] == b["fluid_cells"]
+        assert a["solver_iters"] == b["solver_iters"]
+        assert a["volume"] == pytest.approx(b["volume"], rel=1e-9)

@@ -7,3 +7,4 @@ gravity: 9.81        # m/s^2, along -y
 rho: 1000.0          # kg/m^3
 seed: 0              # particle jitter
 active_region: true  # grid kernels over the liquid's bounding box only (debug: false)
+fluid_only: true     # classical solvers over FLUID cells only (debug: false = every cell of the box)

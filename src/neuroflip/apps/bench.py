@@ -15,6 +15,7 @@ from pathlib import Path
 
 import hydra
 import numba
+import numpy as np
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
@@ -338,27 +339,41 @@ TASKS["nn_speed"] = (bench_nn_speed, "nn_speed.json")
 
 
 def bench_restrictions(cfg: DictConfig, run_dir: Path) -> dict:
-    """ms per frame with the active-region restriction on and off (sim.active_region), on
-    a sparse scene and a full one: what skipping the empty grid buys."""
+    """ms per frame with the restrictions on and off, on a sparse scene and a full one: what
+    skipping the empty grid buys. Off = sim.active_region (grid kernels over the liquid's
+    box) and sim.fluid_only (solvers over FLUID cells) both false. The particle stages
+    (p2g, g2p, advect) cost the same either way, so the step's speedup is printed beside
+    that of the solve and of the grid stages the restrictions act on."""
     r = cfg.restrictions
-    numba.set_num_threads(max(cfg.thread_counts))
+    threads = max(cfg.thread_counts)
+    modes = {"on": (True, True), "grid_off": (False, True), "off": (False, False)}
     out = {}
     for scene in r.scenes:
         c = with_scene(cfg, scene, "restrictions.scenes")
-        OmegaConf.update(c, "resolution", int(r.resolution))
-        ms = {}
-        for active in (True, False):
+        m = {}
+        for mode, (active, fluid_only) in modes.items():
             OmegaConf.update(c, "sim.active_region", active)
-            OmegaConf.update(c, "frames", int(r.warmup_frames + r.frames))
-            sim = build_simulation(c)
-            for _ in range(r.warmup_frames):
-                sim.advance_frame()
-            ms[active] = _median([sim.advance_frame()["step_ms"] for _ in range(r.frames)])
-        out[scene] = {"on_ms": ms[True], "off_ms": ms[False], "speedup": ms[False] / ms[True],
-                      "grid": list(sim.grid.shape)}
-        print(f"{scene:18s} R={r.resolution} grid {out[scene]['grid']}: step {ms[True]:.1f} ms "
-              f"with the active region, {ms[False]:.1f} ms without -> "
-              f"{out[scene]['speedup']:.2f}x")
+            OmegaConf.update(c, "sim.fluid_only", fluid_only)
+            m[mode], _ = measure_run(c, int(r.resolution), threads, int(r.warmup_frames),
+                                     int(r.frames))
+            m[mode]["grid_stages_ms"] = m[mode]["non_pressure_ms"] - \
+                m[mode]["particle_stages_ms"] + m[mode]["solve_ms"]
+        cells = int(np.prod(m["on"]["grid"]))
+        e = {mode: {k: v[k] for k in ("step_ms", "solve_ms", "grid_stages_ms",
+                                      "particle_stages_ms")} for mode, v in m.items()}
+        e.update(grid=m["on"]["grid"], fluid_cells=m["on"]["fluid_cells"], grid_cells=cells,
+                 speedup=m["off"]["step_ms"] / m["on"]["step_ms"],
+                 speedup_solve=m["off"]["solve_ms"] / m["on"]["solve_ms"],
+                 speedup_grid_stages=m["off"]["grid_stages_ms"] / m["on"]["grid_stages_ms"],
+                 speedup_active_region=m["grid_off"]["step_ms"] / m["on"]["step_ms"])
+        out[scene] = e
+        share = 100 * e["fluid_cells"] / cells
+        print(f"{scene:18s} R={r.resolution} grid {e['grid']} ({share:.1f}% FLUID): step "
+              f"{e['on']['step_ms']:.1f} ms restricted, {e['grid_off']['step_ms']:.1f} ms "
+              f"without the active region, {e['off']['step_ms']:.1f} ms without either -> "
+              f"{e['speedup']:.2f}x (target >= 3 on a sparse scene) | solve "
+              f"{e['speedup_solve']:.2f}x, grid stages + solve {e['speedup_grid_stages']:.2f}x;"
+              f" particle stages {e['on']['particle_stages_ms']:.1f} ms either way")
         sys.stdout.flush()
     return out
 

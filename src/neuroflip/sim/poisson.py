@@ -334,6 +334,31 @@ def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho) -> PoissonSystem:
                          counts, dt, dx, rho)
 
 
+def embed_in_box(s: PoissonSystem):
+    """The debug twin of a system (``sim.fluid_only: false``): every cell of its box an
+    unknown, the non-FLUID ones as decoupled identity rows (p = 0), the way a solver that
+    does not restrict itself to FLUID cells iterates over a masked grid. Returns the big
+    system and the positions of the FLUID cells in it; the FLUID block, its ordering and
+    hence its MIC(0) factor are unchanged, so the solution is the same."""
+    shape = tuple(int(x) for x in np.maximum(s.hi - s.lo, 0))
+    N = int(np.prod(shape))
+    pos = np.ravel_multi_index(tuple((s.cells - s.lo.astype(s.cells.dtype)).T), shape)
+    cells = (np.indices(shape).reshape(3, N).T + s.lo).astype(s.cells.dtype)
+    nbr = np.full((N, 6), -1, np.int32)
+    nbr[pos] = np.where(s.nbr >= 0, pos[np.maximum(s.nbr, 0)], -1)
+    diag = np.ones(N)
+    diag[pos] = s.diag
+    d_hat = np.zeros(N)
+    d_hat[pos] = s.d_hat
+    label = np.full(N, s.singular.shape[0], s.label.dtype)
+    label[pos] = s.label
+    big = PoissonSystem(s.flags, s.lo, s.hi, cells,
+                        np.arange(N, dtype=np.int32).reshape(shape), nbr, diag, d_hat, label,
+                        np.append(s.singular, False), np.append(s.counts, float(N - s.n)),
+                        s.dt, s.dx, s.rho, s.extras, s.frame)
+    return big, pos
+
+
 def operator_tables(flags, open_mask):
     """FLUID cells (n, 3) of an array of flags in C order, their FLUID neighbours (n, 6;
     -1 where not FLUID) and k_c; beyond the array's sides lies AIR where ``open_mask``

@@ -121,6 +121,7 @@ class SimParams:
     rho: float = 1000.0
     seed: int = 0
     active_region: bool = True
+    fluid_only: bool = True
 
     @classmethod
     def from_dict(cls, d, prefix="sim"):

@@ -177,8 +177,15 @@ class Simulation:
                  "iterations": r.iterations})
 
     def _solve(self, system) -> SolveResult:
-        x0 = system.from_grid(self.p_prev) if self.solver.warm_start else None
-        result = self.solver.solve(system, x0)
+        if not self.params.fluid_only and not self.solver.needs:
+            # debug: the classical solver iterates over every cell of the box
+            big, pos = poisson.embed_in_box(system)
+            x0 = big.from_grid(self.p_prev) if self.solver.warm_start else None
+            result = self.solver.solve(big, x0)
+            result.p = np.ascontiguousarray(result.p[pos])
+        else:
+            x0 = system.from_grid(self.p_prev) if self.solver.warm_start else None
+            result = self.solver.solve(system, x0)
         if not np.all(np.isfinite(result.p)):
             bad = result.p[~np.isfinite(result.p)][0]
             raise SimulationError(self.frame + 1, "pressure solve", bad,
