@@ -145,13 +145,17 @@ def test_other_config_is_refused_naming_keys_unless_overwrite(tiny, tmp_path):
     assert all(int(f) % 3 == 0 for s in list_sims(out) for f in s.frames)
 
 
-def test_corrupted_shard_is_named_and_reported(tiny, tmp_path):
+@pytest.mark.parametrize("damage", ["truncated", "garbage_header"])
+def test_corrupted_shard_is_named_and_reported(tiny, tmp_path, damage):
     src_tmp, src = tiny
     shutil.copytree(src_tmp, tmp_path / "c")
     out = tmp_path / "c" / src.name
     victim = sorted((tmp_path / "c" / "ds.sims").glob("*.h5"))[0]
     data = victim.read_bytes()
-    victim.write_bytes(data[: len(data) // 3])
+    if damage == "truncated":
+        victim.write_bytes(data[: len(data) // 3])
+    else:  # the superblock overwritten: not an HDF5 file any more
+        victim.write_bytes(b"\x5a" * 4096 + data[4096:])
     with pytest.raises(DatasetError, match=victim.stem):
         list_sims(out)
     c = subprocess.run([DATA, "check", str(out), "--no-progress"], capture_output=True, text=True)

@@ -14,8 +14,9 @@ Two measurements, both on one scene from the same initial state:
   liquid can cancel that drift, so the first measure alone can flatter a bad solver),
   against its mean solve time per frame.
 
-Solve times of the identical systems are per solve times the reference run's substeps
-per frame, so both are "solve ms per frame". Writes pareto.json, pareto.csv, pareto.md,
+Solve times of the identical systems (the fastest of ``repeats`` solves, averaged over the
+systems) are per solve times the reference run's substeps per frame, so both are "solve ms
+per frame". Writes pareto.json, pareto.csv, pareto.md,
 one Pareto plot per measure (pareto_<measure>.png) and TensorBoard hparams + figures.
 """
 
@@ -156,7 +157,7 @@ def measure_systems(st: Setting, systems, refs, repeats):
             t0 = time.perf_counter()
             r = solver.solve(s, warm.copy() if st.warm else None)
             ts.append((time.perf_counter() - t0) * 1e3)
-        ms.append(statistics.median(ts))
+        ms.append(min(ts))  # the fastest of the repeats: the least disturbed by this machine
         p = np.asarray(r.p, dtype=np.float64)
         resid = s.d_hat - s.laplacian(p)
         res.append(s.relative_residual(p))
@@ -301,10 +302,19 @@ def write_outputs(rows, p, title, run_dir):
         print(f"copied the Pareto table and plots to {dst}/")
 
 
+def default_guard_bound():
+    from neuroflip.apps.common import CONF_DIR
+
+    return float(OmegaConf.load(Path(CONF_DIR) / "solver" / "nn_guarded.yaml").max_residual)
+
+
 def bench_pareto(cfg: DictConfig, run_dir: Path) -> dict:
     from neuroflip.apps.bench import with_scene
 
     p = cfg.pareto
+    guard_bound = default_guard_bound()
+    if guard_bound not in [float(b) for b in p.guard_bounds]:  # the shipped default is shown
+        OmegaConf.update(cfg, "pareto.guard_bounds", list(p.guard_bounds) + [guard_bound])
     c = with_scene(cfg, p.scene, "pareto.scene")
     OmegaConf.update(c, "resolution", int(p.resolution))
     numba.set_num_threads(max(cfg.thread_counts))
@@ -336,7 +346,6 @@ def bench_pareto(cfg: DictConfig, run_dir: Path) -> dict:
         r["ms_systems"] = r["ms_per_solve"] * substeps
         if p.loop:
             r.update(measure_loop(st, c, int(p.loop_frames), reference))
-            r.pop("volume_ratios")
         rows.append(r)
         tqdm.write(f"{st.label:24s} {r['ms_systems']:8.2f} ms/frame  res {r['residual']:.2e}  "
                    f"div {r['div_mean_abs']:.2e}  p err {r['pressure_error']:.2e}" +
@@ -346,5 +355,40 @@ def bench_pareto(cfg: DictConfig, run_dir: Path) -> dict:
     bar.close()
     write_outputs(rows, p, title, run_dir)
     print("\n" + (run_dir / "pareto.md").read_text())
+    targets = check_targets(rows, guard_bound) if p.loop else {}
     return {"title": title, "substeps_per_frame": substeps, "median_fluid_cells": n,
-            "rows": rows}
+            "reference_volume_ratios": reference, "targets": targets, "rows": rows}
+
+
+def _find(rows, family, setting):
+    return next((r for r in rows if r["family"] == family and r["setting"] == setting), None)
+
+
+def check_targets(rows, guard_bound):
+    """The issue's targets, from the rows of one run (ratios of one run)."""
+    out = {}
+    hy = next((r for r in rows if r["family"].startswith("hybrid") and
+               r["setting"] == "tol=1e-05"), None)
+    warm, cold = _find(rows, "warm_pcg", "tol=1e-05"), _find(rows, "pcg", "tol=1e-05")
+    gd = next((r for r in rows if r["family"].startswith("guarded") and
+               r["setting"] == f"bound={guard_bound:g}"), None)
+    if hy and warm:
+        curve = max(abs(a - b) for a, b in zip(hy["volume_ratios"], warm["volume_ratios"]))
+        out["hybrid_vs_warm_pcg"] = {
+            "speedup_systems": warm["ms_systems"] / hy["ms_systems"],
+            "speedup_loop": warm["ms_loop"] / hy["ms_loop"], "volume_curve_diff": curve}
+        t = out["hybrid_vs_warm_pcg"]
+        print(f"target: hybrid (PCG to 1e-5 from the network) vs warm PCG to 1e-5: "
+              f"{t['speedup_systems']:.2f}x on identical systems, {t['speedup_loop']:.2f}x in "
+              f"the loop (>= 1.5); volume curves apart by at most {100 * curve:.2f}% (<= 0.5%)")
+    if gd and cold:
+        out["guarded_vs_pcg"] = {
+            "drift_guarded": gd["volume_drift"], "drift_pcg": cold["volume_drift"],
+            "speedup_loop": cold["ms_loop"] / gd["ms_loop"],
+            "speedup_systems": cold["ms_systems"] / gd["ms_systems"]}
+        t = out["guarded_vs_pcg"]
+        print(f"target: guarded NN (bound {guard_bound:g}) volume drift "
+              f"{100 * t['drift_guarded']:.2f}% vs cold PCG {100 * t['drift_pcg']:.2f}% "
+              f"(<= PCG + 2%); {t['speedup_loop']:.2f}x cold PCG's speed in the loop, "
+              f"{t['speedup_systems']:.2f}x on identical systems (>= 3)")
+    return out

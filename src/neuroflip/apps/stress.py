@@ -160,7 +160,7 @@ def run_scene(cfg, scene, case: Case, frames):
 def judge(case: Case, runs):
     """runs: [(sim, rows, error)] -> the case's row of the stress table."""
     problems, vmin, vmax, e_ratio, frames, corr = [], math.inf, -math.inf, 0.0, 0, 0
-    courant = 0.0
+    courant, notes = 0.0, []
     for sim, rows, error in runs:
         frames += len(rows) - 1
         courant = max([courant] + [r["courant"] for r in rows[1:]])
@@ -170,6 +170,8 @@ def judge(case: Case, runs):
                 problems.append(f"{sim.spec.name}: ran on, expected a clean stop")
             elif error.stage != case.stage:
                 problems.append(f"{sim.spec.name}: stopped at '{error.stage}'")
+            else:
+                notes.append(f"stopped: {error}")
             continue
         if error is not None:
             problems.append(f"{sim.spec.name}: {error}")
@@ -198,7 +200,7 @@ def judge(case: Case, runs):
             "volume_max": vmax if vmin <= vmax else float("nan"),
             "energy_over_bound": e_ratio, "courant_max": courant, "corrections": corr,
             "verdict": verdict,
-            "required": case.required, "problems": problems[:5]}
+            "required": case.required, "problems": problems[:5], "notes": notes[:1]}
 
 
 def run_case(cfg, case: Case, families_count=100, frames=None):
@@ -227,7 +229,8 @@ def write_table(rows, path):
     for r in rows:
         vol = (f"{r['volume_min']:.3f}..{r['volume_max']:.3f}"
                if math.isfinite(r["volume_min"]) else "-")
-        res = r["verdict"] + ("" if not r["problems"] else ": " + "; ".join(r["problems"]))
+        res = r["verdict"] + ("" if not r["problems"] + r["notes"] else
+                              ": " + "; ".join(r["problems"] + r["notes"]))
         lines.append(f"| {r['what']} | {r['solver']} | {r['resolution']} | {r['frames']} | "
                      f"{vol} | {r['energy_over_bound']:.3f} | {r['courant_max']:.2f} | "
                      f"{r['corrections']} | {res} |")
