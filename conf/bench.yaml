@@ -1,6 +1,11 @@
-# neuroflip-bench: the simulator's speed figures (issue: the solve must be the bottleneck).
-#   neuroflip-bench                      # dam_break at R = 32, 64, 80
+# neuroflip-bench: the simulator's speed and accuracy figures, one task per run.
+#   neuroflip-bench                      # task=sim: per-stage ms, PCG vs peers (dam_break R=32,64,80)
 #   neuroflip-bench resolutions=[48] frames=10
+#   neuroflip-bench task=table1          # the paper's Table 1: ms per frame per solver
+#   neuroflip-bench task=nn_speed        # the network against cold PCG on identical systems
+#   neuroflip-bench task=pareto          # run time against error for every solver setting
+#   neuroflip-bench task=stress          # long runs and odd scenes, judged (exit 1 on a failure)
+#   neuroflip-bench task=restrictions    # what the active region and FLUID-only solve buy
 defaults:
   - scene: dam_break
   - solver: pcg

@@ -7,15 +7,20 @@ import pytest
 from neuroflip.apps.common import build_simulation
 
 
+def _runs(compose_sim_cfg, scene, variants, frames=8):
+    """Particles and metrics of the same scene under each list of overrides."""
+    out = []
+    for overrides in variants:
+        sim = build_simulation(compose_sim_cfg(f"scene={scene}", "resolution=24", *overrides))
+        rows = [sim.advance_frame() for _ in range(frames)]
+        out.append((sim.pos.copy(), sim.vel.copy(), rows))
+    return out
+
+
 @pytest.mark.parametrize("scene", ["two_balls", "dam_obstacles", "flood_city"])
 def test_active_region_off_gives_the_same_frames(compose_sim_cfg, scene):
-    runs = []
-    for active in (True, False):
-        sim = build_simulation(compose_sim_cfg(f"scene={scene}", "resolution=24",
-                                               f"sim.active_region={active}"))
-        rows = [sim.advance_frame() for _ in range(8)]
-        runs.append((sim.pos.copy(), sim.vel.copy(), rows))
-    (p0, v0, r0), (p1, v1, r1) = runs
+    (p0, v0, r0), (p1, v1, r1) = _runs(compose_sim_cfg, scene, [["sim.active_region=true"],
+                                                                ["sim.active_region=false"]])
     np.testing.assert_allclose(p0, p1, rtol=0, atol=1e-12)
     np.testing.assert_allclose(v0, v1, rtol=0, atol=1e-10)
     for a, b in zip(r0, r1):
@@ -25,15 +30,9 @@ def test_active_region_off_gives_the_same_frames(compose_sim_cfg, scene):
 
 @pytest.mark.parametrize("solver", ["pcg", "gauss_seidel"])
 def test_fluid_only_off_gives_the_same_frames(compose_sim_cfg, solver):
-    runs = []
-    for restricted in (True, False):
-        sim = build_simulation(compose_sim_cfg("scene=two_balls", "resolution=24",
-                                               f"solver={solver}",
-                                               f"sim.active_region={restricted}",
-                                               f"sim.fluid_only={restricted}"))
-        rows = [sim.advance_frame() for _ in range(8)]
-        runs.append((sim.pos.copy(), sim.vel.copy(), rows))
-    (p0, v0, r0), (p1, v1, r1) = runs
+    (p0, v0, r0), (p1, v1, r1) = _runs(compose_sim_cfg, "two_balls", [
+        [f"solver={solver}"],
+        [f"solver={solver}", "sim.active_region=false", "sim.fluid_only=false"]])
     # the same arithmetic but for the order of the parallel sums over longer vectors
     np.testing.assert_allclose(p0, p1, rtol=0, atol=1e-9)
     np.testing.assert_allclose(v0, v1, rtol=0, atol=1e-7)

@@ -21,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from neuroflip.apps.common import CONF_DIR, build_simulation, exit_bad_config
-from neuroflip.io.runs import MetricsWriter, write_json_atomic
+from neuroflip.io.runs import MetricsWriter, write_json_atomic, write_tensorboard_figures
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.simulation import METRIC_COLUMNS
 
@@ -45,7 +45,8 @@ def parse_solver(entry: str, nn_opts: dict):
     if spec.startswith("guarded"):  # guarded (shipped network) or guarded@PATH.ckpt
         ckpt = spec.split("@", 1)[1] if "@" in spec else None
         guard = OmegaConf.load(Path(CONF_DIR) / "solver" / "nn_guarded.yaml")
-        return label or "guarded", {**nn_opts, "name": "nn", "checkpoint": ckpt,
+        opts = {k: v for k, v in nn_opts.items() if k != "guard_bound"}
+        return label or "guarded", {**opts, "name": "nn", "checkpoint": ckpt,
                                     "fallback": guard.fallback,
                                     "max_residual": nn_opts.get("guard_bound")
                                     or guard.max_residual}
@@ -156,10 +157,7 @@ def write_figures(series, renders, cfg, run_dir, scene_name):
                 for key, *_ in FIGURES:
                     w.add_scalar(f"{scene_name}/{key}", float(r[key]), int(r["frame"]))
             w.close()
-        w = SummaryWriter(str(run_dir / "tb" / "figures"))
-        for name, fig in figs.items():
-            w.add_figure(f"{scene_name}/{name}", fig)
-        w.close()
+        write_tensorboard_figures(run_dir / "tb" / "figures", scene_name, figs)
     for fig in figs.values():
         plt.close(fig)
 

@@ -38,6 +38,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from neuroflip.apps.common import build_simulation
+from neuroflip.io.runs import write_tensorboard_figures
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.simulation import RECORD_FIELDS
 from neuroflip.sim.solvers import PCGSolver, make_solver
@@ -286,10 +287,7 @@ def write_outputs(rows, p, title, run_dir):
             w.add_hparams({"family": r["family"], "setting": r["setting"] or "-"}, metrics,
                           run_name=".")
             w.close()
-        w = SummaryWriter(str(run_dir / "tb" / "figures"))
-        for key, fig in figs.items():
-            w.add_figure(f"pareto/{key}", fig)
-        w.close()
+        write_tensorboard_figures(run_dir / "tb" / "figures", "pareto", figs)
     import matplotlib.pyplot as plt
 
     for fig in figs.values():

@@ -77,3 +77,13 @@ class FramesWriter:
 
     def close(self):
         self._h.close()
+
+
+def write_tensorboard_figures(logdir, prefix, figs):
+    """Matplotlib figures ({name: figure}) as TensorBoard images under ``prefix/name``."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    w = SummaryWriter(str(logdir))
+    for name, fig in figs.items():
+        w.add_figure(f"{prefix}/{name}", fig, close=False)
+    w.close()
