@@ -70,3 +70,18 @@ def test_outputs_plots_json_and_tensorboard(pareto_run):
     assert {"hybrid_vs_warm_pcg", "guarded_vs_pcg"} <= set(data["targets"])
     assert len(data["reference_volume_ratios"]) == 12
     assert any(p.name.startswith("events") for p in (out / "tb").rglob("*"))
+
+
+def test_a_network_beyond_its_bound_is_a_gap_not_a_crash(compose_sim_cfg):
+    from neuroflip.apps.common import build_simulation
+    from neuroflip.apps.pareto import Setting, measure_systems
+    from neuroflip.learn.nn_solver import NNSolver
+    from neuroflip.sim.simulation import RECORD_FIELDS
+
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), capture=RECORD_FIELDS)
+    sim.advance_frame()
+    s = sim.last_system
+    s.frame = 10 ** 6
+    st = Setting("nn", "", lambda: NNSolver(max_residual=1e-9))
+    out = measure_systems(st, [(s, s.d_hat * 0)], [s.d_hat * 0], 1)
+    assert math.isnan(out["residual"]) and math.isnan(out["ms_per_solve"])

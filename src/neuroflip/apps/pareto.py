@@ -156,7 +156,12 @@ def measure_systems(st: Setting, systems, refs, repeats):
         ts = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            r = solver.solve(s, warm.copy() if st.warm else None)
+            try:
+                r = solver.solve(s, warm.copy() if st.warm else None)
+            except SimulationError as e:  # a network beyond its max_residual: no point
+                log.warning("%s on identical systems: %s", st.label, e)
+                return {k: float("nan") for k in ("ms_per_solve", "residual", "div_mean_abs",
+                                                  "pressure_error", "iterations")}
             ts.append((time.perf_counter() - t0) * 1e3)
         ms.append(min(ts))  # the fastest of the repeats: the least disturbed by this machine
         p = np.asarray(r.p, dtype=np.float64)
