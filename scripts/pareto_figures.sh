@@ -7,7 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin}
 nets="nn"
-for run in beta1_w1_relu beta2_w1_linear beta2_w0_relu; do
+for run in beta_w1_relu beta1_w1_relu beta2_w1_linear beta2_w0_relu; do
   ck=$(ls outputs/reproduce/small/train/$run/checkpoints/best-*.ckpt 2>/dev/null | tail -1 || true)
   [ -n "$ck" ] && nets="$nets,$run:$ck"
 done

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # From nothing to every figure and Table 1:  bash scripts/reproduce_figures.sh [small|paper]
-# data -> four networks -> in-the-loop evaluations -> docs/figures/. Steps already done
+# data -> five networks -> in-the-loop evaluations -> docs/figures/. Steps already done
 # (datasets, trained runs) are skipped, so an interrupted run resumes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -29,6 +29,7 @@ train beta2_w1_relu features=beta2 loss.w=1 model.activation=relu
 train beta2_w0_relu features=beta2 loss.w=0 model.activation=relu
 train beta1_w1_relu features=beta1 loss.w=1 model.activation=relu
 train beta2_w1_linear features=beta2 loss.w=1 model.activation=linear
+train beta_w1_relu features=beta loss.w=1 model.activation=relu  # for scripts/pareto_figures.sh
 ck() { echo "$OUT/train/$1/checkpoints/last.ckpt"; }
 
 evaluate() {  # name, overrides...
