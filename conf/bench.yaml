@@ -77,6 +77,7 @@ pareto:              # neuroflip-bench task=pareto: run time against error for e
   loop_frames: 120
   tensorboard: true
   figures_dir: null  # e.g. docs/figures: copy pareto.md/csv and the plots there
+  replot: null       # PATH/pareto.json: redraw that run's plots and tables, measure nothing
 
 stress:              # neuroflip-bench task=stress: long runs and odd scenes (apps/stress.py)
   cases: []          # [] = all; or names, e.g. [tank_pcg, closed_full_tank]

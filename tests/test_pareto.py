@@ -85,3 +85,14 @@ def test_a_network_beyond_its_bound_is_a_gap_not_a_crash(compose_sim_cfg):
     st = Setting("nn", "", lambda: NNSolver(max_residual=1e-9))
     out = measure_systems(st, [(s, s.d_hat * 0)], [s.d_hat * 0], 1)
     assert math.isnan(out["residual"]) and math.isnan(out["ms_per_solve"])
+
+
+def test_replot_redraws_a_finished_run_without_measuring(pareto_run, tmp_path):
+    out, _ = pareto_run
+    again = tmp_path / "again"
+    p = subprocess.run([BENCH, "task=pareto", f"hydra.run.dir={again}",
+                        f"pareto.replot={out}/pareto.json", "pareto.tensorboard=false"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert (again / "pareto.csv").read_text() == (out / "pareto.csv").read_text()
+    assert (again / "pareto_residual.png").exists()

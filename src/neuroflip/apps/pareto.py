@@ -23,6 +23,7 @@ one Pareto plot per measure (pareto_<measure>.png) and TensorBoard hparams + fig
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import math
 import shutil
@@ -218,8 +219,14 @@ def plot_measure(rows, key, ylabel, xkey, title, path):
 
     fig, ax = plt.subplots(figsize=(8.6, 4.6), dpi=120)
     families = list(dict.fromkeys(r["family"] for r in rows))
-    cmap = plt.get_cmap("tab10")
-    markers = "os^vDP*Xhp<>"
+    palette = list(plt.get_cmap("tab10").colors) + list(plt.get_cmap("Dark2").colors)
+    markers = "os^vDP*Xhp<>d"
+
+    def cmap(i):
+        return palette[i % len(palette)]
+
+    if "\n" in title and xkey != "ms_loop":  # the loop's line belongs to the loop's plots
+        title = title.split("\n")[0]
     for i, fam in enumerate(families):
         rs = [r for r in rows if r["family"] == fam and math.isfinite(r[key])
               and math.isfinite(r[xkey]) and r[key] > 0]
@@ -227,12 +234,12 @@ def plot_measure(rows, key, ylabel, xkey, title, path):
             continue
         x = [r[xkey] for r in rs]
         y = [r[key] for r in rs]
-        ax.plot(x, y, marker=markers[i % len(markers)], ms=5, lw=1, color=cmap(i % 10),
+        ax.plot(x, y, marker=markers[i % len(markers)], ms=5, lw=1, color=cmap(i),
                 label=fam, ls="-" if len(rs) > 1 else "none")
         for r in rs:
             if r["setting"]:
                 ax.annotate(r["setting"].split("=")[-1], (r[xkey], r[key]), fontsize=6,
-                            xytext=(3, 2), textcoords="offset points", color=cmap(i % 10))
+                            xytext=(3, 2), textcoords="offset points", color=cmap(i))
     ok = [r for r in rows if r[key] > 0]
     front = pareto_front([r[xkey] for r in ok], [r[key] for r in ok])
     if front:
@@ -315,6 +322,10 @@ def bench_pareto(cfg: DictConfig, run_dir: Path) -> dict:
     from neuroflip.apps.bench import with_scene
 
     p = cfg.pareto
+    if p.get("replot"):  # restyle a finished run's plots and tables without measuring again
+        data = json.loads(Path(p.replot).read_text())
+        write_outputs(data["rows"], p, data["title"], run_dir)
+        return {k: v for k, v in data.items() if k != "config"}
     guard_bound = default_guard_bound()
     if guard_bound not in [float(b) for b in p.guard_bounds]:  # the shipped default is shown
         OmegaConf.update(cfg, "pareto.guard_bounds", list(p.guard_bounds) + [guard_bound])
