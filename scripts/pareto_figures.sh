@@ -2,7 +2,7 @@
 # The run-time-vs-error figures of the README (docs/figures/pareto_*.png, pareto.md/csv):
 # every solver setting on dam_obstacles at R=48 (200 frames in the loop), the shipped network dialled (guarded,
 # hybrid), plus the reproduction's networks where scripts/reproduce_figures.sh made them.
-#   bash scripts/pareto_figures.sh            (about 5 minutes on 2 cores)
+#   bash scripts/pareto_figures.sh            (about 3.5 minutes on 2 cores)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin}
