@@ -64,6 +64,7 @@ pareto:              # neuroflip-bench task=pareto: run time against error for e
   systems: 4         # identical systems, one every `every` frames after the warm-up
   every: 5
   repeats: 3         # solve times on identical systems: the fastest of this many solves
+  capture_tol: 1.0e-5  # PCG of the run that captures the systems
   reference_tol: 1.0e-8
   pcg_tols: [1.0e-1, 1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6]   # cold and warm-started
   jacobi_iters: [10, 50, 200, 1000]

@@ -26,6 +26,8 @@ def run(tmp_path, app, *args):
     ("neuroflip-simulate", ["solver=nn_guarded", "solver.max_residual=0"],
      "solver.max_residual=0"),
     ("neuroflip-simulate", ["solver=nn", "solver.fallback=retry"], "solver.fallback='retry'"),
+    ("neuroflip-simulate", ["solver=nn_guarded", "solver.max_residual=abc"],
+     "solver.max_residual='abc'"),
     ("neuroflip-simulate", ["solver=jacobi", "solver.tol=null", "solver.max_iters=null"],
      "solver.max_iters"),
     ("neuroflip-simulate", ["solver=nn", "solver.checkpoint=/no/such.ckpt"],

@@ -47,7 +47,7 @@ def measure_run(cfg, resolution, threads, warmup, frames, keep_systems=0):
         rows.append(sim.advance_frame())
         per_frame.append({k: v - before.get(k, 0.0) for k, v in sim.stage_ms.items()})
         if keep_systems and f % every == 0 and len(systems) < keep_systems:
-            systems.append(sim.last_system)
+            systems.append(sim.last_system.detached())
     stages = sorted(per_frame[0])
     med = {k: _median([p[k] for p in per_frame]) for k in stages}
     non_pressure = [sum(v for k, v in p.items() if k != "solve") for p in per_frame]
@@ -304,7 +304,7 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
         systems = []
         for _ in range(s.systems):
             sim.advance_frame()
-            systems.append(sim.last_system)
+            systems.append(sim.last_system.detached())
         res = []
         for sys_ in systems:
             sys_.frame = 10 ** 6  # past the warm-up: the network answers

@@ -48,8 +48,9 @@ def parse_solver(entry: str, nn_opts: dict):
         opts = {k: v for k, v in nn_opts.items() if k != "guard_bound"}
         return label or "guarded", {**opts, "name": "nn", "checkpoint": ckpt,
                                     "fallback": guard.fallback,
-                                    "max_residual": nn_opts.get("guard_bound")
-                                    or guard.max_residual}
+                                    "max_residual": guard.max_residual
+                                    if nn_opts.get("guard_bound") is None
+                                    else nn_opts["guard_bound"]}
     if spec == "nn" or spec.endswith(".ckpt"):
         ckpt = None if spec == "nn" else spec
         name = label or ("nn" if ckpt is None else Path(spec).parent.parent.name or Path(spec).stem)

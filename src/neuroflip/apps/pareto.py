@@ -133,7 +133,7 @@ def capture_systems(cfg, p):
     each with its warm start (the previous step's pressure, per FLUID cell)."""
     c = cfg.copy()
     OmegaConf.update(c, "frames", int(p.warmup_frames + p.systems * p.every))
-    sim = build_simulation(c, solver=PCGSolver(tol=float(cfg.solver.tol)),
+    sim = build_simulation(c, solver=PCGSolver(tol=float(p.capture_tol)),
                            capture=RECORD_FIELDS)
     for _ in range(p.warmup_frames):
         sim.advance_frame()
@@ -141,7 +141,7 @@ def capture_systems(cfg, p):
     for i in range(p.systems * p.every):
         substeps.append(sim.advance_frame()["substeps"])
         if i % p.every == 0:
-            s = sim.last_system
+            s = sim.last_system.detached()  # later frames reuse its grids
             box = s.extras["p_prev"]
             c0 = s.cells - s.lo.astype(s.cells.dtype)
             warm = np.ascontiguousarray(box[c0[:, 0], c0[:, 1], c0[:, 2]], dtype=np.float64)
@@ -176,7 +176,10 @@ def measure_systems(st: Setting, systems, refs, repeats):
             "iterations": statistics.fmean(iters)}
 
 
-def measure_loop(st: Setting, cfg, frames, reference=None):
+def measure_loop(st: Setting, cfg, frames, reference=None, skip=0):
+    """In the loop: volume drift and distance from ``reference``; solve and step ms are
+    means over the frames after the first ``skip`` (the networks' PCG warm-up) for every
+    setting alike."""
     c = cfg.copy()
     OmegaConf.update(c, "frames", int(frames))
     sim = build_simulation(c, solver=st.make())
@@ -191,12 +194,18 @@ def measure_loop(st: Setting, cfg, frames, reference=None):
     verr = max((abs(a - b) for a, b in zip(vr, reference or [])), default=float("nan"))
     return {"volume_ratios": vr,
             "volume_error": verr if status == "ok" and reference else float("nan"),
-            "ms_loop": statistics.fmean(r["solve_ms"] for r in rows) if rows else float("nan"),
+            "ms_loop": _mean_after(rows, "solve_ms", skip),
+            "ms_loop_step": _mean_after(rows, "step_ms", skip),
             "volume_drift": drift if status == "ok" else float("nan"),
             "volume_ratio_final": vr[-1] if vr else float("nan"),
             "loop_frames": len(rows), "loop_status": status,
             "corrections": sum(int(r["nn_corrections"]) for r in rows),
             "fallbacks": sum(int(r["pcg_fallbacks"]) for r in rows)}
+
+
+def _mean_after(rows, key, skip):
+    later = rows[skip:] if len(rows) > skip else rows
+    return statistics.fmean(float(r[key]) for r in later) if later else float("nan")
 
 
 def pareto_front(xs, ys):
@@ -265,7 +274,8 @@ def plot_measure(rows, key, ylabel, xkey, title, path):
 
 
 CSV_KEYS = ["family", "setting", "label", "ms_systems", "ms_per_solve", "iterations",
-            "residual", "div_mean_abs", "pressure_error", "ms_loop", "volume_drift", "volume_error",
+            "residual", "div_mean_abs", "pressure_error", "ms_loop", "ms_loop_step", "volume_drift",
+            "volume_error",
             "volume_ratio_final", "loop_frames", "loop_status", "corrections", "fallbacks"]
 
 
@@ -275,12 +285,13 @@ def write_outputs(rows, p, title, run_dir):
         w.writeheader()
         w.writerows(rows)
     head = ("| solver | setting | solve ms/frame | residual | mean div (1/s) | p error | "
-            "loop ms/frame | volume drift | volume vs ref | loop |")
-    lines = [title.replace("\n", "; "), "", head, "|" + "---|" * 10]
+            "loop solve ms/frame | loop step ms/frame | volume drift | volume vs ref | loop |")
+    lines = [title.replace("\n", "; "), "", head, "|" + "---|" * 11]
     for r in rows:
         lines.append(f"| {r['family']} | {r['setting']} | {r['ms_systems']:.2f} | "
                      f"{r['residual']:.2e} | {r['div_mean_abs']:.2e} | "
                      f"{r['pressure_error']:.2e} | {r.get('ms_loop', float('nan')):.2f} | "
+                     f"{r.get('ms_loop_step', float('nan')):.1f} | "
                      f"{r.get('volume_drift', float('nan')):.4f} | "
                      f"{r.get('volume_error', float('nan')):.4f} | {r.get('loop_status', '-')} |")
     (run_dir / "pareto.md").write_text("\n".join(lines) + "\n")
@@ -312,9 +323,12 @@ def write_outputs(rows, p, title, run_dir):
         print(f"copied the Pareto table and plots to {dst}/")
 
 
-def default_guard_bound():
+def default_guard_bound(cfg):
+    """nn.guard_bound, or the max_residual of conf/solver/nn_guarded.yaml."""
     from neuroflip.apps.common import CONF_DIR
 
+    if cfg.nn.get("guard_bound") is not None:
+        return float(cfg.nn.guard_bound)
     return float(OmegaConf.load(Path(CONF_DIR) / "solver" / "nn_guarded.yaml").max_residual)
 
 
@@ -326,7 +340,7 @@ def bench_pareto(cfg: DictConfig, run_dir: Path) -> dict:
         data = json.loads(Path(p.replot).read_text())
         write_outputs(data["rows"], p, data["title"], run_dir)
         return {k: v for k, v in data.items() if k != "config"}
-    guard_bound = default_guard_bound()
+    guard_bound = default_guard_bound(cfg)
     if guard_bound not in [float(b) for b in p.guard_bounds]:  # the shipped default is shown
         OmegaConf.update(cfg, "pareto.guard_bounds", list(p.guard_bounds) + [guard_bound])
     c = with_scene(cfg, p.scene, "pareto.scene")
@@ -359,7 +373,8 @@ def bench_pareto(cfg: DictConfig, run_dir: Path) -> dict:
         r.update(measure_systems(st, systems, refs, int(p.repeats)))
         r["ms_systems"] = r["ms_per_solve"] * substeps
         if p.loop:
-            r.update(measure_loop(st, c, int(p.loop_frames), reference))
+            r.update(measure_loop(st, c, int(p.loop_frames), reference,
+                                  skip=int(cfg.nn.warmup_frames)))
         rows.append(r)
         tqdm.write(f"{st.label:24s} {r['ms_systems']:8.2f} ms/frame  res {r['residual']:.2e}  "
                    f"div {r['div_mean_abs']:.2e}  p err {r['pressure_error']:.2e}" +

@@ -5,8 +5,10 @@ no NaN/inf (the simulator itself stops on one, naming frame and stage), the
 level-set volume within a band of the initial volume, and the kinetic energy
 per unit mass of liquid below ``g * H + v_wall^2`` (what falling the domain's
 whole height, plus moving at the walls' peak speed, could give it; a blow-up
-passes this within a few frames). A case may instead expect the run to stop
-cleanly (a CFL bound that cannot be met). ``tests/test_stress.py`` runs the same
+passes this within a few frames), and the fastest particle below four times
+the speed of that fall plus the walls' (a local blow-up the mean would hide).
+A case may instead expect the run to stop cleanly (a CFL bound that cannot be
+met). ``tests/test_stress.py`` runs the same
 cases, smaller, in every CI run and at full size under the ``slow`` marker.
 """
 
@@ -128,12 +130,20 @@ def _solver(name):
     return solver_from_config(conf)
 
 
+def _wall_speed(sim):
+    m = sim.spec.motion
+    return 2 * math.pi * float(m["amplitude"]) / float(m["period"]) if m else 0.0
+
+
 def _energy_bound(sim):
     """g * H + v_wall^2 per unit mass (J/kg)."""
-    H = float(sim.extent[1])
-    m = sim.spec.motion
-    v_wall = 2 * math.pi * float(m["amplitude"]) / float(m["period"]) if m else 0.0
-    return sim.params.gravity * H + v_wall ** 2
+    return sim.params.gravity * float(sim.extent[1]) + _wall_speed(sim) ** 2
+
+
+def _speed_bound(sim):
+    """4 (sqrt(2 g H) + v_wall): four times the speed of a fall through the whole domain
+    plus the walls' peak speed (a dam-break front runs at 2 sqrt(g h), splashes faster)."""
+    return 4.0 * (math.sqrt(2 * sim.params.gravity * float(sim.extent[1])) + _wall_speed(sim))
 
 
 def run_scene(cfg, scene, case: Case, frames):
@@ -149,8 +159,9 @@ def run_scene(cfg, scene, case: Case, frames):
     try:
         for _ in range(frames):
             row = sim.advance_frame()
-            # the Courant number the last substep took (particle speed after it)
-            row["courant"] = max_speed(sim.vel) * row["dt"] / sim.dx
+            # the fastest particle, and the Courant number the last substep took with it
+            row["speed_max"] = max_speed(sim.vel)
+            row["courant"] = row["speed_max"] * row["dt"] / sim.dx
             rows.append(row)
     except SimulationError as e:
         error = e
@@ -160,7 +171,7 @@ def run_scene(cfg, scene, case: Case, frames):
 def judge(case: Case, runs):
     """runs: [(sim, rows, error)] -> the case's row of the stress table."""
     problems, vmin, vmax, e_ratio, frames, corr = [], math.inf, -math.inf, 0.0, 0, 0
-    courant, notes = 0.0, []
+    courant, notes, speed_ratio = 0.0, [], 0.0
     for sim, rows, error in runs:
         frames += len(rows) - 1
         courant = max([courant] + [r["courant"] for r in rows[1:]])
@@ -180,12 +191,15 @@ def judge(case: Case, runs):
         mass = sim.params.rho * sim.dx ** 3 / 8.0 * max(sim.pos.shape[0], 1)
         ke = max(float(r["kinetic_energy"]) for r in rows) / mass
         e_ratio = max(e_ratio, ke / _energy_bound(sim))
+        speed_ratio = max([speed_ratio] + [r["speed_max"] / _speed_bound(sim) for r in rows[1:]])
         vr = [float(r["volume_ratio"]) for r in rows if math.isfinite(float(r["volume_ratio"]))]
         if vr:
             vmin, vmax = min(vmin, min(vr)), max(vmax, max(vr))
     if case.expect == "runs":
         if e_ratio > 1.0:
             problems.append(f"kinetic energy {e_ratio:.2f}x the bound")
+        if speed_ratio > 1.0:
+            problems.append(f"a particle at {speed_ratio:.2f}x the speed bound")
         if case.volume and vmin <= vmax and not (case.volume[0] <= vmin and
                                                  vmax <= case.volume[1]):
             problems.append(f"volume ratio [{vmin:.3f}, {vmax:.3f}] outside "
@@ -198,7 +212,8 @@ def judge(case: Case, runs):
             "resolution": case.resolution, "runs": len(runs), "frames": frames,
             "volume_min": vmin if vmin <= vmax else float("nan"),
             "volume_max": vmax if vmin <= vmax else float("nan"),
-            "energy_over_bound": e_ratio, "courant_max": courant, "corrections": corr,
+            "energy_over_bound": e_ratio, "speed_over_bound": speed_ratio,
+            "courant_max": courant, "corrections": corr,
             "verdict": verdict,
             "required": case.required, "problems": problems[:5], "notes": notes[:1]}
 
@@ -224,15 +239,16 @@ def run_case(cfg, case: Case, families_count=100, frames=None):
 
 def write_table(rows, path):
     head = ("| case | solver | R | frames | volume ratio min..max | KE / bound | "
-            "max Courant | guard corrections | result |")
-    lines = [head, "|" + "---|" * 9]
+            "max speed / bound | max Courant | guard corrections | result |")
+    lines = [head, "|" + "---|" * 10]
     for r in rows:
         vol = (f"{r['volume_min']:.3f}..{r['volume_max']:.3f}"
                if math.isfinite(r["volume_min"]) else "-")
         res = r["verdict"] + ("" if not r["problems"] + r["notes"] else
                               ": " + "; ".join(r["problems"] + r["notes"]))
         lines.append(f"| {r['what']} | {r['solver']} | {r['resolution']} | {r['frames']} | "
-                     f"{vol} | {r['energy_over_bound']:.3f} | {r['courant_max']:.2f} | "
+                     f"{vol} | {r['energy_over_bound']:.3f} | {r['speed_over_bound']:.3f} | "
+                     f"{r['courant_max']:.2f} | "
                      f"{r['corrections']} | {res} |")
     path.write_text("\n".join(lines) + "\n")
     return path.read_text()
@@ -270,12 +286,13 @@ def bench_stress(cfg, run_dir: Path) -> dict:
         raise ConfigError("stress.cases", unknown, f"names from {names}")
     rows = []
     for case in (c for c in CASES if c.name in chosen):
-        frames = int(s.frames_scale * case.frames) if s.frames_scale != 1 else None
+        frames = max(1, int(s.frames_scale * case.frames)) if s.frames_scale != 1 else None
         row = run_case(cfg, case, int(s.families), frames)
         rows.append(row)
         print(f"{case.name:20s} {row['verdict']:18s} {row['frames']:6d} frames  "
               f"volume {row['volume_min']:.3f}..{row['volume_max']:.3f}  KE/bound "
-              f"{row['energy_over_bound']:.3f}  Courant {row['courant_max']:.2f}  "
+              f"{row['energy_over_bound']:.3f}  speed/bound {row['speed_over_bound']:.3f}  "
+              f"Courant {row['courant_max']:.2f}  "
               f"corrections {row['corrections']}  "
               f"({row['seconds']:.1f} s)" + ("" if not row["problems"] else
                                              "  " + "; ".join(row["problems"])))

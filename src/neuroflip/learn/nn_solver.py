@@ -53,7 +53,11 @@ class NNSolver(PressureSolver):
                               f"({self.variant}); {path} was trained with it")
         if fallback not in ("error", "pcg", "correct"):
             raise ConfigError("solver.fallback", fallback, "error, pcg or correct")
-        if not float(max_residual) > 0:
+        try:
+            ok = float(max_residual) > 0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
             raise ConfigError("solver.max_residual", max_residual, "a number > 0")
         self.net = self.module.net.to(device).eval()
         self.device = device

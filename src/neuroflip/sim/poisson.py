@@ -12,7 +12,7 @@ is solved with zero-mean d_hat and zero-mean p_hat.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit, prange
@@ -249,6 +249,12 @@ class PoissonSystem:
     @property
     def n(self) -> int:
         return int(self.cells.shape[0])
+
+    def detached(self) -> PoissonSystem:
+        """A copy that later steps cannot change: ``flags`` and the extras are views of
+        the simulation's live grids (a bench that keeps systems must keep these)."""
+        return replace(self, flags=self.flags.copy(),
+                       extras={k: np.array(v, copy=True) for k, v in self.extras.items()})
 
     @property
     def has_singular(self) -> bool:

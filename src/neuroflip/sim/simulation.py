@@ -176,11 +176,13 @@ class Simulation:
                  "border": self.crop_border(s.lo, s.hi), "residual": r.residual,
                  "iterations": r.iterations})
 
-    def _solve(self, system) -> SolveResult:
-        if not self.params.fluid_only and not self.solver.needs:
-            # debug: the classical solver iterates over every cell of the box
-            big, pos = poisson.embed_in_box(system)
-            x0 = big.from_grid(self.p_prev) if self.solver.warm_start else None
+    def _solve(self, system, embedded=None) -> SolveResult:
+        if embedded is not None:
+            big, pos = embedded
+            x0 = None
+            if self.solver.warm_start:  # the FLUID cells' guess; the identity rows start at 0
+                x0 = np.zeros(big.n)
+                x0[pos] = system.from_grid(self.p_prev)
             result = self.solver.solve(big, x0)
             result.p = np.ascontiguousarray(result.p[pos])
         else:
@@ -230,8 +232,11 @@ class Simulation:
             self._enforce_boundaries()
         with self._timed("assemble"):
             system = self._build_system(dt, u_old)
+            # debug (sim.fluid_only: false): classical solvers iterate over every box cell
+            embedded = poisson.embed_in_box(system) if (
+                not self.params.fluid_only and not self.solver.needs) else None
         with self._timed("solve"):
-            result = self._solve(system)
+            result = self._solve(system, embedded)
         with self._timed("project"):
             self._project(system, result)
             self._extrapolate(after_projection=True)
