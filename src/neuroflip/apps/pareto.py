@@ -59,9 +59,16 @@ MEASURES = [  # key, axis label, x key
 class Setting:
     family: str  # e.g. pcg, warm_pcg, jacobi, nn[beta1], hybrid, guarded, scipy_cg
     setting: str  # tol=1e-3, iters=50, ...
-    make: object  # () -> a fresh solver
+    make: object  # () -> the solver (built once, see `build`)
     warm: bool = False  # on identical systems, start from the previous step's pressure
-    result: dict = field(default_factory=dict)
+    _solver: object = field(default=None, repr=False)
+
+    def build(self):
+        """The setting's solver, built on first use and reused: the solvers keep no state
+        between solves but their counters, so the identical systems and the loop share it."""
+        if self._solver is None:
+            self._solver = self.make()
+        return self._solver
 
     @property
     def label(self):
@@ -151,7 +158,7 @@ def capture_systems(cfg, p):
 
 
 def measure_systems(st: Setting, systems, refs, repeats):
-    solver = st.make()
+    solver = st.build()
     ms, res, div, perr, iters = [], [], [], [], []
     for (s, warm), pref in zip(systems, refs):
         ts = []
@@ -182,7 +189,7 @@ def measure_loop(st: Setting, cfg, frames, reference=None, skip=0):
     setting alike."""
     c = cfg.copy()
     OmegaConf.update(c, "frames", int(frames))
-    sim = build_simulation(c, solver=st.make())
+    sim = build_simulation(c, solver=st.build())
     rows, status = [], "ok"
     try:
         for _ in range(frames):
@@ -346,9 +353,9 @@ def bench_pareto(cfg: DictConfig, run_dir: Path) -> dict:
     c = with_scene(cfg, p.scene, "pareto.scene")
     OmegaConf.update(c, "resolution", int(p.resolution))
     numba.set_num_threads(max(cfg.thread_counts))
-    todo = settings(cfg)  # every solver and checkpoint is built once here: bad ones fail early
-    for st in todo:
-        st.make()
+    todo = settings(cfg)
+    for st in todo:  # every solver and checkpoint is built here, once: bad ones fail early
+        st.build()
     systems, substeps = capture_systems(c, p)
     ref = PCGSolver(tol=float(p.reference_tol), max_iters=20000)
     refs = [ref.solve(s).p for s, _ in systems]
