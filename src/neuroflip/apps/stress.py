@@ -188,8 +188,9 @@ def judge(case: Case, runs):
             problems.append(f"{sim.spec.name}: {error}")
         if not (np.isfinite(sim.pos).all() and np.isfinite(sim.vel).all()):
             problems.append(f"{sim.spec.name}: non-finite particles")
-        mass = sim.params.rho * sim.dx ** 3 / 8.0 * max(sim.pos.shape[0], 1)
-        ke = max(float(r["kinetic_energy"]) for r in rows) / mass
+        m_particle = sim.params.rho * sim.dx ** 3 / 8.0  # per unit mass, frame by frame
+        ke = max(float(r["kinetic_energy"]) / (m_particle * max(int(r["particles"]), 1))
+                 for r in rows)
         e_ratio = max(e_ratio, ke / _energy_bound(sim))
         speed_ratio = max([speed_ratio] + [r["speed_max"] / _speed_bound(sim) for r in rows[1:]])
         vr = [float(r["volume_ratio"]) for r in rows if math.isfinite(float(r["volume_ratio"]))]
