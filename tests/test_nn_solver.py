@@ -156,3 +156,13 @@ def test_guard_catches_inputs_far_outside_the_training_range(compose_sim_cfg):
 def test_bad_guard_options_are_refused(opts, key):
     with pytest.raises(ConfigError, match=key):
         NNSolver(**opts)
+
+
+@pytest.mark.parametrize("name", ["nn_guarded", "nn", "hybrid", "pcg", "jacobi"])
+def test_solver_conf_composes_like_hydra(compose_sim_cfg, name):
+    from omegaconf import OmegaConf
+
+    from neuroflip.apps.common import solver_conf
+
+    hydra = OmegaConf.to_container(compose_sim_cfg(f"solver={name}").solver, resolve=True)
+    assert solver_conf(name) == hydra

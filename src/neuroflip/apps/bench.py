@@ -381,22 +381,12 @@ def bench_restrictions(cfg: DictConfig, run_dir: Path) -> dict:
 TASKS["restrictions"] = (bench_restrictions, "restrictions.json")
 
 
-def _pareto(cfg, run_dir):
-    from neuroflip.apps.pareto import bench_pareto
+# their modules import this one's helpers inside their functions, so these imports are safe
+from neuroflip.apps.pareto import bench_pareto  # noqa: E402
+from neuroflip.apps.stress import bench_stress  # noqa: E402
 
-    return bench_pareto(cfg, run_dir)
-
-
-TASKS["pareto"] = (_pareto, "pareto.json")
-
-
-def _stress(cfg, run_dir):
-    from neuroflip.apps.stress import bench_stress
-
-    return bench_stress(cfg, run_dir)
-
-
-TASKS["stress"] = (_stress, "stress.json")
+TASKS["pareto"] = (bench_pareto, "pareto.json")
+TASKS["stress"] = (bench_stress, "stress.json")
 
 
 @hydra.main(config_path=CONF_DIR, config_name="bench", version_base="1.3")

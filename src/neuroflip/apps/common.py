@@ -43,6 +43,22 @@ def solver_from_config(solver_cfg) -> object:
         raise ConfigError("solver", opts, f"options of solver '{name}' ({e})") from None
 
 
+def solver_conf(name: str) -> dict:
+    """conf/solver/<name>.yaml as a dict, with the group defaults it names merged under it
+    (nn_guarded.yaml is nn.yaml with its own keys on top), as Hydra composes it."""
+    from pathlib import Path
+
+    path = Path(CONF_DIR) / "solver" / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError("solver", name, "names of files in conf/solver/")
+    conf = OmegaConf.load(path)
+    merged = OmegaConf.create()
+    for entry in conf.get("defaults", []):
+        merged = OmegaConf.merge(merged, {} if entry == "_self_" else solver_conf(str(entry)))
+    merged = OmegaConf.merge(merged, {k: v for k, v in conf.items() if k != "defaults"})
+    return OmegaConf.to_container(merged, resolve=True)
+
+
 def build_simulation(cfg: DictConfig, capture=frozenset(), solver=None) -> Simulation:
     """Validate the config and set up the simulation; raises ConfigError on bad input."""
     if cfg.get("threads") is not None:

@@ -20,7 +20,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from neuroflip.apps.common import CONF_DIR, build_simulation, exit_bad_config
+from neuroflip.apps.common import CONF_DIR, build_simulation, exit_bad_config, solver_conf
 from neuroflip.io.runs import MetricsWriter, write_json_atomic, write_tensorboard_figures
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.simulation import METRIC_COLUMNS
@@ -35,27 +35,24 @@ def parse_solver(entry: str, nn_opts: dict):
     label, spec = entry.split(":", 1) if ":" in entry and not entry.startswith("/") else (
         None, entry)
     if spec in CLASSICAL:
-        cfg = OmegaConf.to_container(OmegaConf.load(Path(CONF_DIR) / "solver" / f"{spec}.yaml"))
-        return label or spec, cfg
+        return label or spec, solver_conf(spec)
+    net = {k: v for k, v in nn_opts.items() if k != "guard_bound"}  # every network's options
+    ckpt = spec.split("@", 1)[1] if "@" in spec else None
     if spec.startswith("hybrid"):  # hybrid (shipped network) or hybrid@PATH.ckpt
-        ckpt = spec.split("@", 1)[1] if "@" in spec else None
         return label or "hybrid", {"name": "hybrid", "checkpoint": ckpt,
-                                   **{k: v for k, v in nn_opts.items()
-                                      if k not in ("max_residual", "fallback", "guard_bound")}}
+                                   **{k: v for k, v in net.items()
+                                      if k not in ("max_residual", "fallback")}}
     if spec.startswith("guarded"):  # guarded (shipped network) or guarded@PATH.ckpt
-        ckpt = spec.split("@", 1)[1] if "@" in spec else None
-        guard = OmegaConf.load(Path(CONF_DIR) / "solver" / "nn_guarded.yaml")
-        opts = {k: v for k, v in nn_opts.items() if k != "guard_bound"}
-        return label or "guarded", {**opts, "name": "nn", "checkpoint": ckpt,
-                                    "fallback": guard.fallback,
-                                    "max_residual": guard.max_residual
-                                    if nn_opts.get("guard_bound") is None
-                                    else nn_opts["guard_bound"]}
+        guard = solver_conf("nn_guarded")
+        bound = nn_opts.get("guard_bound")
+        return label or "guarded", {**net, "name": "nn", "checkpoint": ckpt,
+                                    "fallback": guard["fallback"],
+                                    "max_residual": guard["max_residual"] if bound is None
+                                    else bound}
     if spec == "nn" or spec.endswith(".ckpt"):
         ckpt = None if spec == "nn" else spec
         name = label or ("nn" if ckpt is None else Path(spec).parent.parent.name or Path(spec).stem)
-        return name, {"name": "nn", "checkpoint": ckpt,
-                      **{k: v for k, v in nn_opts.items() if k != "guard_bound"}}
+        return name, {"name": "nn", "checkpoint": ckpt, **net}
     raise ConfigError("solvers", entry, f"one of {list(CLASSICAL)}, nn, guarded[@PATH], "
                       "hybrid[@PATH], or a path to a .ckpt (optionally LABEL:SPEC)")
 

@@ -38,7 +38,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from neuroflip.apps.common import build_simulation
+from neuroflip.apps.common import build_simulation, solver_conf
 from neuroflip.io.runs import write_tensorboard_figures
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.simulation import RECORD_FIELDS
@@ -332,11 +332,9 @@ def write_outputs(rows, p, title, run_dir):
 
 def default_guard_bound(cfg):
     """nn.guard_bound, or the max_residual of conf/solver/nn_guarded.yaml."""
-    from neuroflip.apps.common import CONF_DIR
-
     if cfg.nn.get("guard_bound") is not None:
         return float(cfg.nn.guard_bound)
-    return float(OmegaConf.load(Path(CONF_DIR) / "solver" / "nn_guarded.yaml").max_residual)
+    return float(solver_conf("nn_guarded")["max_residual"])
 
 
 def bench_pareto(cfg: DictConfig, run_dir: Path) -> dict:

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
-from neuroflip.apps.common import build_simulation, solver_from_config
+from neuroflip.apps.common import build_simulation, solver_conf, solver_from_config
 from neuroflip.sim.errors import SimulationError
 from neuroflip.sim.families import FAMILIES, make_scene
 from neuroflip.sim.particles import max_speed
@@ -121,13 +121,7 @@ def _scene_cfg(cfg, scene, resolution):
 
 
 def _solver(name):
-    from neuroflip.apps.common import CONF_DIR
-
-    conf = OmegaConf.load(Path(CONF_DIR) / "solver" / f"{name}.yaml")
-    if "defaults" in conf:  # nn_guarded: nn.yaml with its own keys over it
-        base = OmegaConf.load(Path(CONF_DIR) / "solver" / f"{conf.defaults[0]}.yaml")
-        conf = OmegaConf.merge(base, {k: v for k, v in conf.items() if k != "defaults"})
-    return solver_from_config(conf)
+    return solver_from_config(solver_conf(name))
 
 
 def _wall_speed(sim):
