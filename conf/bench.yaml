@@ -80,7 +80,7 @@ pareto:              # neuroflip-bench task=pareto: run time against error for e
   figures_dir: null  # e.g. docs/figures: copy pareto.md/csv and the plots there
   replot: null       # PATH/pareto.json: redraw that run's plots and tables, measure nothing
 
-stress:              # neuroflip-bench task=stress: long runs and odd scenes (apps/stress.py)
+stress:              # neuroflip-bench task=stress: long runs and odd scenes (neuroflip/bench/stress.py)
   cases: []          # [] = all; or names, e.g. [tank_pcg, closed_full_tank]
   families: 100      # randomized scenes of the random_families case
   frames_scale: 1    # every case's frame count times this (0.1 for a quick look)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
-from neuroflip.apps.common import CONF_DIR
+from neuroflip.pipeline.config import CONF_DIR
 from neuroflip.sim.grid import AIR, FLUID, SOLID
 from neuroflip.sim.poisson import assemble
 

@@ -12,13 +12,13 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from neuroflip.apps.common import CONF_DIR
-from neuroflip.apps.train import TrainConfigError, train
 from neuroflip.io.dataset import DatasetError, FrameReader, list_sims
 from neuroflip.learn.data import collate_frames, frame_sample
 from neuroflip.learn.features import VARIANTS, build_features, feature_names
 from neuroflip.learn.model import PressureMLP, frame_losses, n_parameters
 from neuroflip.learn.operator import apply_L, frame_system
+from neuroflip.pipeline.config import CONF_DIR
+from neuroflip.pipeline.train import TrainConfigError, train
 
 BIN = os.path.dirname(sys.executable)
 GEN = shutil.which("neuroflip-generate") or os.path.join(BIN, "neuroflip-generate")

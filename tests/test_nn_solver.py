@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from neuroflip.apps.common import build_simulation
 from neuroflip.learn.data import collate_frames, frame_sample
 from neuroflip.learn.model import load_pressure_module
 from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT, NNSolver
+from neuroflip.pipeline.config import build_simulation
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.simulation import RECORD_FIELDS
 
@@ -105,7 +105,7 @@ def test_hybrid_meets_the_tolerance_from_the_network_guess(compose_sim_cfg):
 
 
 def test_warm_pcg_is_pcg_from_the_previous_pressure(compose_sim_cfg):
-    from neuroflip.apps.common import solver_from_config
+    from neuroflip.pipeline.config import solver_from_config
 
     solver = solver_from_config({"name": "warm_pcg", "tol": 1e-5})
     assert solver.warm_start and solver.name == "warm_pcg"
@@ -162,7 +162,7 @@ def test_bad_guard_options_are_refused(opts, key):
 def test_solver_conf_composes_like_hydra(compose_sim_cfg, name):
     from omegaconf import OmegaConf
 
-    from neuroflip.apps.common import solver_conf
+    from neuroflip.pipeline.config import solver_conf
 
     hydra = OmegaConf.to_container(compose_sim_cfg(f"solver={name}").solver, resolve=True)
     assert solver_conf(name) == hydra

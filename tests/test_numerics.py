@@ -3,7 +3,7 @@ import warnings
 import numpy as np
 import pytest
 
-from neuroflip.apps.common import build_simulation
+from neuroflip.pipeline.config import build_simulation
 from neuroflip.sim.errors import SimulationError
 from neuroflip.sim.scene import SceneSpec, build_initial_state
 from neuroflip.sim.solvers import PCGSolver

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from neuroflip.apps.pareto import pareto_front
+from neuroflip.bench.pareto_report import pareto_front
 
 BENCH = shutil.which("neuroflip-bench") or os.path.join(os.path.dirname(sys.executable),
                                                          "neuroflip-bench")
@@ -73,9 +73,9 @@ def test_outputs_plots_json_and_tensorboard(pareto_run):
 
 
 def test_a_network_beyond_its_bound_is_a_gap_not_a_crash(compose_sim_cfg):
-    from neuroflip.apps.common import build_simulation
-    from neuroflip.apps.pareto import Setting, measure_systems
+    from neuroflip.bench.pareto import Setting, measure_systems
     from neuroflip.learn.nn_solver import NNSolver
+    from neuroflip.pipeline.config import build_simulation
     from neuroflip.sim.simulation import RECORD_FIELDS
 
     sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), capture=RECORD_FIELDS)

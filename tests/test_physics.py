@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from neuroflip.apps.common import build_simulation
+from neuroflip.pipeline.config import build_simulation
 from neuroflip.sim.grid import FLUID
 
 

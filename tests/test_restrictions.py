@@ -4,7 +4,7 @@ FLUID cells only, give the same run as the whole grid."""
 import numpy as np
 import pytest
 
-from neuroflip.apps.common import build_simulation
+from neuroflip.pipeline.config import build_simulation
 
 
 def _runs(compose_sim_cfg, scene, variants, frames=8):

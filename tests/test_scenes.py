@@ -4,7 +4,7 @@ import os
 import numpy as np
 import pytest
 
-from neuroflip.apps.common import CONF_DIR, build_simulation
+from neuroflip.pipeline.config import CONF_DIR, build_simulation
 
 SCENES = sorted(os.path.basename(p)[:-5]
                 for p in glob.glob(os.path.join(CONF_DIR, "scene", "*.yaml")))

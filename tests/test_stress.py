@@ -1,11 +1,11 @@
-"""The stress suite (apps/stress.py): the same cases as `neuroflip-bench task=stress`, at
+"""The stress suite (neuroflip.bench.stress): the same cases as `neuroflip-bench task=stress`, at
 full size under the slow marker, shorter in every run."""
 
 import pytest
 from hydra import compose, initialize_config_dir
 
-from neuroflip.apps.common import CONF_DIR
-from neuroflip.apps.stress import CASES, run_case
+from neuroflip.bench.stress import CASES, run_case
+from neuroflip.pipeline.config import CONF_DIR
 
 BY_NAME = {c.name: c for c in CASES}
 

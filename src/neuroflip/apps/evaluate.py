@@ -1,195 +1,25 @@
 """neuroflip-evaluate: put each solver (PCG, classical ones, trained networks) into the
-simulator, run one scene from the same initial state, and compare them frame by frame.
-
-Writes per solver ``<label>/metrics.csv``; ``comparison.csv`` and ``comparison.md``
-(one row per solver); figures ``divergence.png``, ``volume.png``,
-``kinetic_energy.png``, ``solve_ms.png``; ``renders.png`` (solvers x render_frames);
-and the same curves as TensorBoard scalars and figures under ``tb/``.
-"""
+simulator, run one scene from the same initial state, and compare them frame by frame
+(``neuroflip.bench.evaluate``)."""
 
 from __future__ import annotations
 
-import csv
-import logging
-import statistics
-import sys
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
-from tqdm import tqdm
+from omegaconf import DictConfig
 
-from neuroflip.apps.common import CONF_DIR, build_simulation, exit_bad_config, solver_conf
-from neuroflip.io.runs import MetricsWriter, write_json_atomic, write_tensorboard_figures
-from neuroflip.sim.errors import ConfigError, SimulationError
-from neuroflip.sim.simulation import METRIC_COLUMNS
-
-log = logging.getLogger("neuroflip.evaluate")
-CLASSICAL = ("pcg", "warm_pcg", "jacobi", "gauss_seidel")
-
-
-def parse_solver(entry: str, nn_opts: dict):
-    """'LABEL:SPEC' or 'SPEC' -> (label, solver config dict)."""
-    entry = str(entry)
-    label, spec = entry.split(":", 1) if ":" in entry and not entry.startswith("/") else (
-        None, entry)
-    if spec in CLASSICAL:
-        return label or spec, solver_conf(spec)
-    net = {k: v for k, v in nn_opts.items() if k != "guard_bound"}  # every network's options
-    ckpt = spec.split("@", 1)[1] if "@" in spec else None
-    if spec.startswith("hybrid"):  # hybrid (shipped network) or hybrid@PATH.ckpt
-        return label or "hybrid", {"name": "hybrid", "checkpoint": ckpt,
-                                   **{k: v for k, v in net.items()
-                                      if k not in ("max_residual", "fallback")}}
-    if spec.startswith("guarded"):  # guarded (shipped network) or guarded@PATH.ckpt
-        guard = solver_conf("nn_guarded")
-        bound = nn_opts.get("guard_bound")
-        return label or "guarded", {**net, "name": "nn", "checkpoint": ckpt,
-                                    "fallback": guard["fallback"],
-                                    "max_residual": guard["max_residual"] if bound is None
-                                    else bound}
-    if spec == "nn" or spec.endswith(".ckpt"):
-        ckpt = None if spec == "nn" else spec
-        name = label or ("nn" if ckpt is None else Path(spec).parent.parent.name or Path(spec).stem)
-        return name, {"name": "nn", "checkpoint": ckpt, **net}
-    raise ConfigError("solvers", entry, f"one of {list(CLASSICAL)}, nn, guarded[@PATH], "
-                      "hybrid[@PATH], or a path to a .ckpt (optionally LABEL:SPEC)")
-
-
-def run_one(cfg, label, solver, run_dir, render_frames):
-    sim = build_simulation(cfg, solver=solver)
-    out = run_dir / label
-    out.mkdir(parents=True, exist_ok=True)
-    writer = MetricsWriter(out / "metrics.csv", METRIC_COLUMNS)
-    rows = [sim.metrics()]
-    writer.write(rows[0])
-    renders = {}
-    status = "ok"
-
-    def maybe_render():
-        if sim.frame in render_frames:
-            from neuroflip.viz.render import render_simulation
-
-            renders[sim.frame] = render_simulation(sim, cfg.render_width, cfg.render_height)
-
-    maybe_render()
-    bar = tqdm(total=sim.spec.frames, desc=label, unit="frame", file=sys.stderr,
-               disable=not cfg.progress)
-    try:
-        for _ in range(sim.spec.frames):
-            row = sim.advance_frame()
-            writer.write(row)
-            rows.append(row)
-            maybe_render()
-            bar.update()
-    except SimulationError as e:
-        status = f"failed: {e}"
-        log.error("%s: %s", label, e)
-    finally:
-        bar.close()
-        writer.close()
-    return rows, renders, status, getattr(solver, "checkpoint", None)
-
-
-def summarise(label, rows, status, ckpt):
-    later = rows[1:]
-
-    def mean(k, rs=later):
-        return statistics.fmean(float(r[k]) for r in rs) if rs else float("nan")
-
-    return {"solver": label, "status": status, "frames": len(later),
-            "div_mean_abs": mean("div_mean_abs"), "div_max_abs_max": max(
-                (float(r["div_max_abs"]) for r in later), default=float("nan")),
-            "volume_ratio_final": float(later[-1]["volume_ratio"]) if later else 1.0,
-            "volume_ratio_min": min((float(r["volume_ratio"]) for r in later), default=1.0),
-            "solve_ms_per_frame": mean("solve_ms"), "step_ms_per_frame": mean("step_ms"),
-            "pcg_fallbacks": sum(int(r["pcg_fallbacks"]) for r in later),
-            "nn_corrections": sum(int(r["nn_corrections"]) for r in later),
-            "checkpoint": ckpt or ""}
-
-
-def write_tables(summary, run_dir):
-    keys = list(summary[0])
-    with open(run_dir / "comparison.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(summary)
-    cols = ["solver", "frames", "div_mean_abs", "volume_ratio_final", "volume_ratio_min",
-            "solve_ms_per_frame", "step_ms_per_frame", "pcg_fallbacks", "nn_corrections", "status"]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for s in summary:
-        cells = [f"{s[c]:.4g}" if isinstance(s[c], float) else str(s[c]) for c in cols]
-        lines.append("| " + " | ".join(cells) + " |")
-    (run_dir / "comparison.md").write_text("\n".join(lines) + "\n")
-
-
-FIGURES = [("div_mean_abs", "mean |div u| over FLUID cells (1/s)", "divergence", True),
-           ("volume_ratio", "volume / initial volume", "volume", False),
-           ("kinetic_energy", "kinetic energy (J)", "kinetic_energy", False),
-           ("solve_ms", "pressure solve per frame (ms)", "solve_ms", True)]
-
-
-def write_figures(series, renders, cfg, run_dir, scene_name):
-    import matplotlib.pyplot as plt
-
-    from neuroflip.viz.curves import plot_curves, render_grid
-
-    figs = {}
-    for key, ylabel, name, logy in FIGURES:
-        fig = plot_curves({k: v[1:] for k, v in series.items()}, key, ylabel,
-                          run_dir / f"{name}.png", title=f"{scene_name}", logy=logy)
-        figs[name] = fig
-    frames = sorted(cfg.render_frames)
-    labels = [k for k in series if renders.get(k)]
-    if frames and labels:
-        imgs = [[renders[k].get(f) for f in frames if f in renders[k]] for k in labels]
-        render_grid(imgs, run_dir / "renders.png", labels, [f"frame {f}" for f in frames],
-                    title=scene_name)
-    if cfg.tensorboard:
-        from torch.utils.tensorboard import SummaryWriter
-
-        for label, rows in series.items():
-            w = SummaryWriter(str(run_dir / "tb" / label))
-            for r in rows[1:]:
-                for key, *_ in FIGURES:
-                    w.add_scalar(f"{scene_name}/{key}", float(r[key]), int(r["frame"]))
-            w.close()
-        write_tensorboard_figures(run_dir / "tb" / "figures", scene_name, figs)
-    for fig in figs.values():
-        plt.close(fig)
-
-
-def evaluate(cfg: DictConfig, run_dir: Path) -> list:
-    nn_opts = OmegaConf.to_container(cfg.nn, resolve=True)
-    entries = [parse_solver(e, nn_opts) for e in cfg.solvers]
-    labels = [label for label, _ in entries]
-    if len(set(labels)) != len(labels):
-        raise ConfigError("solvers", list(cfg.solvers), "distinct labels (use LABEL:SPEC)")
-    # every solver (and checkpoint) is built before any simulation runs: a bad one fails early
-    from neuroflip.apps.common import solver_from_config
-
-    solvers = [(label, solver_from_config(scfg)) for label, scfg in entries]
-    series, renders, summary = {}, {}, []
-    render_frames = set(int(f) for f in cfg.render_frames)
-    for label, solver in solvers:
-        rows, rend, status, ckpt = run_one(cfg, label, solver, run_dir, render_frames)
-        series[label], renders[label] = rows, rend
-        summary.append(summarise(label, rows, status, ckpt))
-    write_tables(summary, run_dir)
-    write_figures(series, renders, cfg, run_dir, cfg.scene.name)
-    write_json_atomic(run_dir / "summary.json",
-                      {"scene": cfg.scene.name, "solvers": summary,
-                       "config": OmegaConf.to_container(cfg, resolve=True)})
-    print((run_dir / "comparison.md").read_text())
-    return summary
+from neuroflip.apps.common import exit_bad_config
+from neuroflip.bench.evaluate import evaluate
+from neuroflip.pipeline.config import CONF_DIR
+from neuroflip.sim.errors import ConfigError
 
 
 @hydra.main(config_path=CONF_DIR, config_name="evaluate", version_base="1.3")
 def _main(cfg: DictConfig):
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        evaluate(cfg, run_dir)
+        evaluate(cfg, Path(HydraConfig.get().runtime.output_dir))
     except ConfigError as e:
         exit_bad_config(e)
 

@@ -1,201 +1,26 @@
-"""neuroflip-generate: randomized scenes solved by PCG, stored as HDF5 frame records.
-
-Each simulation goes into its own file (written under a temporary name, renamed
-when complete); the index file ``output`` links every finished one and is
-replaced atomically after each. Rerunning the command skips finished
-simulations, so an interrupted run loses at most the simulation in progress.
-"""
+"""neuroflip-generate: randomized scenes solved by PCG, stored as HDF5 frame records
+(resumable: a rerun skips the finished simulations)."""
 
 from __future__ import annotations
 
-import logging
-import shutil
 import sys
-import time
 from pathlib import Path
 
 import hydra
-import numpy as np
-import yaml
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
-from tqdm import tqdm
+from omegaconf import DictConfig
 
-import neuroflip
-from neuroflip.apps.common import CONF_DIR, exit_bad_config
-from neuroflip.io.dataset import SimWriter, index_config, sim_is_complete, sims_dir, write_index
-from neuroflip.io.loaders import load_array, load_mesh
-from neuroflip.io.runs import write_json_atomic
+from neuroflip.apps.common import exit_bad_config
+from neuroflip.pipeline.config import CONF_DIR, set_threads
+from neuroflip.pipeline.generate import generate
 from neuroflip.sim.errors import ConfigError, SimulationError
-from neuroflip.sim.families import FAMILIES, make_scene
-from neuroflip.sim.scene import SceneSpec, SimParams
-from neuroflip.sim.simulation import RECORD_FIELDS, Simulation
-from neuroflip.sim.solvers import PCGSolver
-
-log = logging.getLogger("neuroflip.generate")
-
-SPLITS = ("train", "val", "test")
-
-
-def data_config(cfg) -> dict:
-    """The keys that define a dataset's contents (compared when an index already exists)."""
-    return {"preset": OmegaConf.to_container(cfg.preset, resolve=True),
-            "sim": OmegaConf.to_container(cfg.sim, resolve=True),
-            "shard": int(cfg.shard), "seed_base": int(cfg.seed_base),
-            "tolerance": float(cfg.tolerance), "max_iters": int(cfg.max_iters)}
-
-
-def _flatten(d, prefix=""):
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(_flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
-
-
-def differing_keys(a: dict, b: dict):
-    fa, fb = _flatten(a), _flatten(b)
-    return sorted(k for k in set(fa) | set(fb) if fa.get(k) != fb.get(k))
-
-
-def plan(cfg):
-    """(family, seed, split) of every simulation of this shard, in order."""
-    pre = cfg.preset
-    for fam in pre.families:
-        if fam not in FAMILIES:
-            raise ConfigError("preset.families", list(pre.families), f"names from {list(FAMILIES)}")
-    for key in ("resolution", "frames", "every"):
-        if int(pre[key]) < (8 if key == "resolution" else 1):
-            raise ConfigError(f"preset.{key}", pre[key], "an integer >= 8" if key == "resolution"
-                              else "an integer >= 1")
-    if not 0 < float(cfg.tolerance) < 1:
-        raise ConfigError("tolerance", cfg.tolerance, "a relative residual in (0, 1)")
-    out = []
-    for fam in pre.families:
-        i = 0
-        for split in SPLITS:
-            n = int(pre.splits.get(split, 0))
-            if n < 0:
-                raise ConfigError(f"preset.splits.{split}", n, "an integer >= 0")
-            for _ in range(n):
-                out.append((fam, int(cfg.seed_base) + 1000 * int(cfg.shard) + i, split))
-                i += 1
-    return out
-
-
-def simulate_one(cfg, family, seed, split, path, bar):
-    """Run one simulation and write its file; returns its statistics."""
-    pre = cfg.preset
-    scene = make_scene(family, seed, pre.resolution, pre.frames, pre.fps)
-    spec = SceneSpec.from_dict(scene)
-    params = SimParams.from_dict({**OmegaConf.to_container(cfg.sim, resolve=True), "seed": seed})
-    solver = PCGSolver(tol=float(cfg.tolerance), max_iters=int(cfg.max_iters))
-    sim = Simulation(spec, params, solver, mesh_loader=load_mesh, array_loader=load_array,
-                     capture=RECORD_FIELDS)
-    attrs = {"family": family, "seed": seed, "split": split, "scene": yaml.safe_dump(scene),
-             "resolution": int(pre.resolution), "grid_shape": np.array(sim.grid.shape),
-             "dx": sim.dx, "fps": float(pre.fps), "every": int(pre.every), "solver": "pcg",
-             "tolerance": float(cfg.tolerance), "open_mask": sim.open_mask,
-             "version": neuroflip.__version__}
-    writer = SimWriter(path, attrs)
-    write_s, unconverged, samples = 0.0, 0, 0
-    t0 = time.perf_counter()
-    try:
-        for _ in range(spec.frames):
-            sim.advance_frame()
-            bar.update()
-            if sim.frame % int(pre.every):
-                continue
-            if sim.last_result.residual > float(cfg.tolerance):
-                unconverged += 1  # not a target: counted, not stored
-                continue
-            tw = time.perf_counter()
-            arrays, fattrs = sim.frame_record()
-            writer.add_frame(sim.frame, arrays, fattrs)
-            samples += sim.last_system.n
-            write_s += time.perf_counter() - tw
-        tw = time.perf_counter()
-        writer.finish(unconverged=unconverged, fluid_samples=samples)
-        write_s += time.perf_counter() - tw
-    except BaseException:
-        writer.abort()
-        raise
-    return {"name": path.stem, "frames_stored": writer.n, "unconverged": unconverged,
-            "fluid_samples": samples, "wall_s": time.perf_counter() - t0, "write_s": write_s,
-            "bytes": path.stat().st_size}
-
-
-def generate(cfg: DictConfig, run_dir: Path) -> dict:
-    jobs = plan(cfg)
-    index = Path(cfg.output)
-    folder = sims_dir(index)
-    want = data_config(cfg)
-    want_yaml = yaml.safe_dump(want, sort_keys=True)
-    if index.exists():
-        have = yaml.safe_load(index_config(index)) or {}
-        diff = differing_keys(have, want)
-        if diff and not cfg.overwrite:
-            raise ConfigError("output", str(index), "a dataset made with the same config, or "
-                              f"overwrite=true (differing keys: {', '.join(diff)})")
-        if diff:
-            index.unlink()
-            shutil.rmtree(folder, ignore_errors=True)
-    folder.mkdir(parents=True, exist_ok=True)
-    for stale in folder.glob("*.tmp"):  # what a killed run left half-written
-        stale.unlink()
-    paths = [folder / f"{fam}_{seed:05d}.h5" for fam, seed, _ in jobs]
-    done = [p for p in paths if p.exists() and sim_is_complete(p)]
-    write_index(index, done, want_yaml)
-    todo = [(j, p) for j, p in zip(jobs, paths) if p not in done]
-    log.info("%s: %d simulations planned, %d finished before, %d to run", index, len(jobs),
-             len(done), len(todo))
-    stats = []
-    t0 = time.perf_counter()
-    bar = tqdm(total=len(todo) * int(cfg.preset.frames), unit="frame", file=sys.stderr,
-               disable=not cfg.progress, desc=f"{cfg.preset.name}")
-    try:
-        for n, ((fam, seed, split), path) in enumerate(todo):
-            bar.set_postfix_str(f"sim {n + 1}/{len(todo)} {path.stem}")
-            stats.append(simulate_one(cfg, fam, seed, split, path, bar))
-            done.append(path)
-            write_index(index, [p for p in paths if p in done], want_yaml)
-    finally:
-        bar.close()
-    wall = time.perf_counter() - t0
-    write_s = sum(s["write_s"] for s in stats)
-    summary = {
-        "index": str(index), "simulations_planned": len(jobs),
-        "simulations_skipped": len(jobs) - len(todo), "simulations_run": len(stats),
-        "frames_stored": sum(s["frames_stored"] for s in stats),
-        "unconverged_frames_not_stored": sum(s["unconverged"] for s in stats),
-        "fluid_samples": sum(s["fluid_samples"] for s in stats),
-        "wall_s": wall, "write_s": write_s,
-        "write_fraction": write_s / wall if wall > 0 else 0.0,
-        "bytes": sum(s["bytes"] for s in stats),
-        "simulations": stats, "config": want,
-    }
-    if summary["fluid_samples"]:
-        summary["bytes_per_fluid_sample"] = summary["bytes"] / summary["fluid_samples"]
-    write_json_atomic(run_dir / "summary.json", summary)
-    log.info("%d simulations in %.1f s (writing %.1f%% of it), %d frames, %d FLUID samples, "
-             "%d unconverged frames skipped -> %s", len(stats), wall,
-             100 * summary["write_fraction"], summary["frames_stored"], summary["fluid_samples"],
-             summary["unconverged_frames_not_stored"], index)
-    return summary
 
 
 @hydra.main(config_path=CONF_DIR, config_name="generate", version_base="1.3")
 def _main(cfg: DictConfig):
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
-    if cfg.get("threads") is not None:
-        import numba
-
-        numba.set_num_threads(int(cfg.threads))
     try:
-        generate(cfg, run_dir)
+        set_threads(cfg.get("threads"))
+        generate(cfg, Path(HydraConfig.get().runtime.output_dir))
     except ConfigError as e:
         exit_bad_config(e)
     except SimulationError as e:

@@ -87,3 +87,16 @@ def write_tensorboard_figures(logdir, prefix, figs):
     for name, fig in figs.items():
         w.add_figure(f"{prefix}/{name}", fig, close=False)
     w.close()
+
+
+def copy_outputs(run_dir, names, dst):
+    """Copy the named files of a run directory (those that exist) into ``dst`` (e.g.
+    docs/figures), making it; returns the names copied."""
+    import shutil
+
+    dst = Path(dst)
+    dst.mkdir(parents=True, exist_ok=True)
+    done = [n for n in names if (Path(run_dir) / n).exists()]
+    for name in done:
+        shutil.copy(Path(run_dir) / name, dst / name)
+    return done

@@ -11,7 +11,8 @@ class DataWaitTimer(L.Callback):
     """Splits each training step into waiting for the batch and computing on it.
 
     Logs ``perf/data_wait_frac`` (wait / (wait + compute)) and
-    ``perf/samples_per_s`` (FLUID-cell samples per second of step time) per epoch.
+    ``perf/samples_per_s`` (FLUID-cell samples per second of step time) per epoch; under
+    DDP each rank times its own steps and the logged values are the ranks' means.
     """
 
     def __init__(self):
@@ -46,4 +47,4 @@ class DataWaitTimer(L.Callback):
                  "perf/samples_per_s": self.samples / total,
                  "perf/epoch_train_s": total}
         self.history.append(stats)
-        pl_module.log_dict(stats, on_epoch=True)
+        pl_module.log_dict(stats, on_epoch=True, sync_dist=True)  # under DDP: per-rank mean

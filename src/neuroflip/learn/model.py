@@ -82,12 +82,14 @@ class PressureModule(L.LightningModule):
                                      f"{', '.join(batch['names'])}")
         bs = len(batch["names"])
         on_step = stage == "train"
-        self.log(f"{stage}/L_p", l_p, on_step=on_step, on_epoch=True, batch_size=bs)
-        self.log(f"{stage}/L_d", l_d, on_step=on_step, on_epoch=True, batch_size=bs)
-        self.log(f"{stage}/loss", loss, on_step=on_step, on_epoch=True, prog_bar=True,
-                 batch_size=bs)
-        self.log(f"{stage}/rel_residual", rel.mean(), on_step=False, on_epoch=True,
-                 prog_bar=stage != "train", batch_size=bs)
+        # sync_dist: under DDP every rank logs (and ModelCheckpoint monitors) the mean over
+        # all ranks' frames; in one process it is a no-op
+        kw = {"on_epoch": True, "batch_size": bs, "sync_dist": True}
+        self.log(f"{stage}/L_p", l_p, on_step=on_step, **kw)
+        self.log(f"{stage}/L_d", l_d, on_step=on_step, **kw)
+        self.log(f"{stage}/loss", loss, on_step=on_step, prog_bar=True, **kw)
+        self.log(f"{stage}/rel_residual", rel.mean(), on_step=False, prog_bar=stage != "train",
+                 **kw)
         return loss
 
     def training_step(self, batch, _):

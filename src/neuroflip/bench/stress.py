@@ -1,4 +1,5 @@
-"""neuroflip-bench task=stress: long runs and odd scenes that must not blow up.
+"""The stress suite (``neuroflip-bench task=stress``): long runs and odd scenes that must
+not blow up.
 
 Every case runs a scene with one solver and judges the run by explicit checks:
 no NaN/inf (the simulator itself stops on one, naming frame and stage), the
@@ -23,8 +24,10 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
-from neuroflip.apps.common import build_simulation, solver_conf, solver_from_config
-from neuroflip.sim.errors import SimulationError
+from neuroflip.bench.stress_report import plot_tank, write_table
+from neuroflip.io.runs import copy_outputs
+from neuroflip.pipeline.config import build_simulation, solver_conf, solver_from_config, with_scene
+from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.families import FAMILIES, make_scene
 from neuroflip.sim.particles import max_speed
 
@@ -109,8 +112,6 @@ CASES = [
 
 
 def _scene_cfg(cfg, scene, resolution):
-    from neuroflip.apps.bench import with_scene
-
     if isinstance(scene, str):
         c = with_scene(cfg, scene, "stress.cases")
     else:
@@ -232,52 +233,12 @@ def run_case(cfg, case: Case, families_count=100, frames=None):
     return row
 
 
-def write_table(rows, path):
-    head = ("| case | solver | R | frames | volume ratio min..max | KE / bound | "
-            "max speed / bound | max Courant | guard corrections | result |")
-    lines = [head, "|" + "---|" * 10]
-    for r in rows:
-        vol = (f"{r['volume_min']:.3f}..{r['volume_max']:.3f}"
-               if math.isfinite(r["volume_min"]) else "-")
-        res = r["verdict"] + ("" if not r["problems"] + r["notes"] else
-                              ": " + "; ".join(r["problems"] + r["notes"]))
-        lines.append(f"| {r['what']} | {r['solver']} | {r['resolution']} | {r['frames']} | "
-                     f"{vol} | {r['energy_over_bound']:.3f} | {r['speed_over_bound']:.3f} | "
-                     f"{r['courant_max']:.2f} | "
-                     f"{r['corrections']} | {res} |")
-    path.write_text("\n".join(lines) + "\n")
-    return path.read_text()
-
-
-def plot_tank(rows, path):
-    import matplotlib.pyplot as plt
-
-    from neuroflip.viz.curves import plot_curves
-
-    series = {r["solver"]: next(iter(r["series"].values())) for r in rows
-              if r["case"].startswith("tank_") and r["series"]}
-    if not series:
-        return
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), dpi=120)
-    plot_curves(series, "volume_ratio", "volume / initial volume", ax=axes[0],
-                title="reciprocating tank: volume")
-    plot_curves(series, "kinetic_energy", "kinetic energy (J)", ax=axes[1],
-                title="reciprocating tank: kinetic energy")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
 def bench_stress(cfg, run_dir: Path) -> dict:
-    import shutil
-
     s = cfg.stress
     names = [c.name for c in CASES]
     chosen = list(s.cases) if s.cases else names
     unknown = [n for n in chosen if n not in names]
     if unknown:
-        from neuroflip.sim.errors import ConfigError
-
         raise ConfigError("stress.cases", unknown, f"names from {names}")
     rows = []
     for case in (c for c in CASES if c.name in chosen):
@@ -296,12 +257,8 @@ def bench_stress(cfg, run_dir: Path) -> dict:
     plot_tank(rows, run_dir / "stress_tank.png")
     print("\n" + table)
     if s.figures_dir:
-        dst = Path(s.figures_dir)
-        dst.mkdir(parents=True, exist_ok=True)
-        for name in ("stress.md", "stress_tank.png"):
-            if (run_dir / name).exists():
-                shutil.copy(run_dir / name, dst / name)
-        print(f"copied the stress table and the tank figure to {dst}/")
+        copy_outputs(run_dir, ["stress.md", "stress_tank.png"], s.figures_dir)
+        print(f"copied the stress table and the tank figure to {s.figures_dir}/")
     failed = [r["case"] for r in rows if r["verdict"] == "FAIL"]
     if failed:
         print(f"stress cases that failed: {failed}")

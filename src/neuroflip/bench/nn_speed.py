@@ -1,0 +1,91 @@
+"""The network's speed (``neuroflip-bench task=nn_speed``): the NN solve against cold PCG
+(1e-5) on identical systems of one scene at several resolutions; features + forward ns per
+FLUID cell against the machine's measured fp32 matmul rate."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numba
+from omegaconf import DictConfig, OmegaConf
+
+from neuroflip.bench.timing import median, timed
+from neuroflip.pipeline.config import build_simulation, solver_entry, solver_from_config
+from neuroflip.sim.solvers import PCGSolver
+
+
+def fp32_peak_gflops(n=2048, repeats=5):
+    """Measured fp32 matmul rate of this machine (torch, its default threads)."""
+    import torch
+
+    a = torch.randn(n, n)
+    b = torch.randn(n, n)
+    torch.mm(a, b)
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        torch.mm(a, b)
+        ts.append(time.perf_counter() - t0)
+    return 2 * n ** 3 / min(ts) / 1e9
+
+
+def mlp_flops_per_cell(module) -> int:
+    """Multiply-adds of one forward pass of the pressure MLP, times 2."""
+    dim = module.net.net[0].in_features
+    widths = [m.out_features for m in module.net.net if hasattr(m, "out_features")]
+    return 2 * sum(i * o for i, o in zip([dim] + widths[:-1], widths))
+
+
+def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
+    from neuroflip.learn.nn_solver import NNSolver
+
+    s = cfg.nn_speed
+    numba.set_num_threads(max(cfg.thread_counts))
+    peak = fp32_peak_gflops()
+    _label, ncfg = solver_entry(s.network, cfg)
+    nn = solver_from_config(ncfg)
+    assert isinstance(nn, NNSolver)
+    flops_per_cell = mlp_flops_per_cell(nn.module)
+    pcg = PCGSolver(tol=float(cfg.solver.tol))
+    out = {"peak_gflops": peak, "flops_per_cell": flops_per_cell, "resolutions": {}}
+    print(f"fp32 matmul peak here: {peak:.1f} GFLOP/s; the MLP costs {flops_per_cell} FLOP/cell")
+    for R in s.resolutions:
+        c = cfg.copy()
+        OmegaConf.update(c, "resolution", int(R))
+        OmegaConf.update(c, "frames", int(s.warmup_frames + s.systems))
+        sim = build_simulation(c, capture=frozenset({"p_prev", "phi", "u_star", "u_prev"}))
+        for _ in range(s.warmup_frames):
+            sim.advance_frame()
+        systems = []
+        for _ in range(s.systems):
+            sim.advance_frame()
+            systems.append(sim.last_system.detached())
+        res = []
+        for sys_ in systems:
+            sys_.frame = 10 ** 6  # past the warm-up: the network answers
+            ms_pcg, r = timed(lambda s_=sys_: pcg.solve(s_), int(cfg.peer_repeats))
+            ms_nn, rn = timed(lambda s_=sys_: nn.solve(s_), int(cfg.peer_repeats))
+            tim = dict(nn.last_timing)
+            res.append({"cells": sys_.n, "pcg_ms": ms_pcg, "pcg_iters": r.iterations,
+                        "nn_ms": ms_nn, "nn_residual": rn.residual,
+                        "features_ns_per_cell": tim["features_ms"] * 1e6 / sys_.n,
+                        "forward_ns_per_cell": tim["forward_ms"] * 1e6 / sys_.n})
+        e = {"grid": list(sim.grid.shape), "systems": res,
+             "pcg_ms": median([x["pcg_ms"] for x in res]),
+             "nn_ms": median([x["nn_ms"] for x in res]),
+             "cells": int(median([x["cells"] for x in res])),
+             "features_ns_per_cell": median([x["features_ns_per_cell"] for x in res]),
+             "forward_ns_per_cell": median([x["forward_ns_per_cell"] for x in res])}
+        e["speedup"] = e["pcg_ms"] / e["nn_ms"]
+        e["forward_fraction_of_peak"] = flops_per_cell / (e["forward_ns_per_cell"] * 1e-9) \
+            / (peak * 1e9)
+        out["resolutions"][str(R)] = e
+        print(f"R={R:<4d} grid {e['grid']} FLUID cells {e['cells']:8d}: cold PCG {e['pcg_ms']:8.2f}"
+              f" ms  NN {e['nn_ms']:8.2f} ms  -> {e['speedup']:.2f}x (target >= 5 at 80)  |"
+              f" features {e['features_ns_per_cell']:.1f} ns/cell, forward "
+              f"{e['forward_ns_per_cell']:.1f} ns/cell = "
+              f"{100 * e['forward_fraction_of_peak']:.1f}% of fp32 peak")
+        sys.stdout.flush()
+    return out

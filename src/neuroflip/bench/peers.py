@@ -1,0 +1,111 @@
+"""The peers our PCG is measured against: scipy's CG and pyamg's smoothed-aggregation CG.
+
+``scipy_cg`` and ``pyamg_cg`` solve A x = b on an assembled matrix; ``ScipyCGSolver`` and
+``PyAMGSolver`` put them behind the simulator's solver interface, so they can solve the
+identical systems of a bench and also run in the loop. Both assemble A = -L as a scipy CSR
+matrix each step (the mask changes every step) and solve A p = -d_hat to a relative
+residual ``tol``; pyamg builds its hierarchy each step too: its setup is part of the cost a
+simulator would pay. ``compare_peers`` times all three on identical systems.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from neuroflip.bench.timing import median, timed
+from neuroflip.sim.poisson import project_out_mean
+from neuroflip.sim.solvers import PCGSolver, PressureSolver
+
+
+def csr_matrix(system):
+    """A = -L of the system as a scipy CSR matrix (symmetric positive definite)."""
+    import scipy.sparse as sp
+
+    data, idx, ptr = system.matrix_csr()
+    return sp.csr_matrix((data, idx, ptr), shape=(system.n, system.n))
+
+
+def scipy_cg(A, b, tol, max_iters, x0=None):
+    """Unpreconditioned CG to a relative residual tol -> (x, iterations)."""
+    import scipy.sparse.linalg as spla
+
+    count = [0]
+
+    def cb(_):
+        count[0] += 1
+
+    x, _info = spla.cg(A, b, x0=x0, rtol=tol, atol=0.0, maxiter=max_iters, callback=cb)
+    return x, count[0]
+
+
+def pyamg_cg(A, b, tol, max_iters, x0=None):
+    """Smoothed-aggregation setup, then CG preconditioned by it -> (x, iterations)."""
+    import pyamg
+
+    ml = pyamg.smoothed_aggregation_solver(A, symmetry="symmetric")
+    residuals = []
+    x = ml.solve(b, x0=x0, tol=tol, accel="cg", maxiter=max_iters, residuals=residuals)
+    return x, max(len(residuals) - 1, 0)
+
+
+def _finish(system, x, iters, tol):
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if system.has_singular:  # the closed regions' nullspace: fix their mean to 0
+        project_out_mean(x, system.label, system.singular, system.counts)
+    res = system.relative_residual(x)
+    return x, iters, res, res <= tol * 1.0001
+
+
+class ScipyCGSolver(PressureSolver):
+    """scipy.sparse.linalg.cg, unpreconditioned."""
+
+    name = "scipy_cg"
+
+    def __init__(self, tol=1e-5, max_iters=20000, warm_start=False):
+        self.tol, self.max_iters, self.warm_start = float(tol), int(max_iters), bool(warm_start)
+
+    def _solve(self, system, x0):
+        x, iters = scipy_cg(csr_matrix(system), -system.d_hat, self.tol, self.max_iters, x0)
+        return _finish(system, x, iters, self.tol)
+
+
+class PyAMGSolver(PressureSolver):
+    """pyamg smoothed aggregation as a CG preconditioner (setup + solve every step)."""
+
+    name = "pyamg"
+
+    def __init__(self, tol=1e-5, max_iters=500, warm_start=False):
+        self.tol, self.max_iters, self.warm_start = float(tol), int(max_iters), bool(warm_start)
+
+    def _solve(self, system, x0):
+        x, iters = pyamg_cg(csr_matrix(system), -system.d_hat, self.tol, self.max_iters, x0)
+        return _finish(system, x, iters, self.tol)
+
+
+def compare_peers(systems, tol, repeats):
+    """Our MIC(0)-PCG against scipy CG and pyamg SA-CG on identical systems, all to tol;
+    the peers' times leave out the matrix assembly (theirs to share, not ours to count)."""
+    out = []
+    ours = PCGSolver(tol=tol)
+    for s in systems:
+        if s.has_singular:  # peers would need the nullspace treatment too; keep it fair
+            continue
+        A, b = csr_matrix(s), -s.d_hat
+        ms_ours, r = timed(lambda s=s: ours.solve(s), repeats)
+        ms_sc, (x_sc, it_sc) = timed(lambda A=A, b=b: scipy_cg(A, b, tol, 20000), repeats)
+        ms_amg, (x_amg, it_amg) = timed(lambda A=A, b=b: pyamg_cg(A, b, tol, 500), repeats)
+        out.append({
+            "unknowns": s.n,
+            "ours_ms": ms_ours, "ours_iters": r.iterations, "ours_residual": r.residual,
+            "scipy_cg_ms": ms_sc, "scipy_cg_iters": it_sc,
+            "scipy_cg_residual": s.relative_residual(x_sc),
+            "pyamg_ms": ms_amg, "pyamg_iters": it_amg,
+            "pyamg_residual": s.relative_residual(x_amg),
+        })
+    return out
+
+
+def speedups(peers):
+    """Median speedup of our PCG over each peer."""
+    return {"speedup_vs_scipy_cg": median([p["scipy_cg_ms"] / p["ours_ms"] for p in peers]),
+            "speedup_vs_pyamg": median([p["pyamg_ms"] / p["ours_ms"] for p in peers])}

@@ -1,0 +1,72 @@
+"""The simulator's speed (``neuroflip-bench task=sim``): median ms per frame of every stage
+of the FLIP step at several resolutions, our PCG against its peers on systems of the same
+frames, and the particle stages' scaling from one thread to all. Ratios are measured within
+one run, on the same frames, so the machine's noise cancels."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numba
+from omegaconf import DictConfig
+
+from neuroflip.bench.peers import compare_peers, speedups
+from neuroflip.bench.timing import measure_run
+
+
+def bench_sim(cfg: DictConfig, run_dir: Path) -> dict:
+    results = {"scene": cfg.scene.name, "cpu_threads": numba.config.NUMBA_NUM_THREADS,
+               "resolutions": {}}
+    threads_max = max(cfg.thread_counts)
+    for R in cfg.resolutions:
+        t0 = time.perf_counter()
+        main, systems = measure_run(cfg, R, threads_max, cfg.warmup_frames, cfg.frames,
+                                    keep_systems=cfg.peer_systems)
+        by_threads = {threads_max: main}
+        for t in cfg.thread_counts:
+            if t != threads_max:
+                by_threads[t], _ = measure_run(cfg, R, t, cfg.warmup_frames, cfg.frames)
+        numba.set_num_threads(threads_max)
+        peers = compare_peers(systems, float(cfg.solver.tol), int(cfg.peer_repeats))
+        t1 = min(cfg.thread_counts)
+        entry = dict(main)
+        entry["non_pressure_over_solve"] = main["non_pressure_ms"] / main["solve_ms"]
+        entry["threads"] = {str(t): {"particle_stages_ms": v["particle_stages_ms"],
+                                     "step_ms": v["step_ms"], "stage_ms": v["stage_ms"]}
+                            for t, v in by_threads.items()}
+        entry["particle_speedup"] = (by_threads[t1]["particle_stages_ms"]
+                                     / main["particle_stages_ms"]) if t1 != threads_max else 1.0
+        entry["peers"] = peers
+        if peers:
+            entry.update(speedups(peers))
+        entry["bench_s"] = time.perf_counter() - t0
+        results["resolutions"][str(R)] = entry
+        print_entry(R, entry, threads_max, t1)
+    return results
+
+
+def print_entry(R, e, tmax, t1):
+    st = e["stage_ms"]
+    print(f"\n== R = {R}  grid {e['grid']}  particles {e['particles']}  "
+          f"FLUID cells {e['fluid_cells']}  PCG iters/frame {e['pcg_iters_per_frame']:.0f}  "
+          f"substeps/frame {e['substeps_per_frame']:.0f}")
+    print("   median ms per frame by stage (" + f"{tmax} threads): " +
+          "  ".join(f"{k} {v:.2f}" for k, v in st.items()))
+    print(f"   non-pressure stages {e['non_pressure_ms']:.2f} ms vs PCG solve "
+          f"{e['solve_ms']:.2f} ms  ->  ratio {e['non_pressure_over_solve']:.2f} (target <= 1)")
+    for p in e["peers"]:
+        print(f"   system n={p['unknowns']}: ours {p['ours_ms']:.2f} ms ({p['ours_iters']} it, "
+              f"res {p['ours_residual']:.1e}) | scipy CG {p['scipy_cg_ms']:.2f} ms "
+              f"({p['scipy_cg_iters']} it) | pyamg SA-CG setup+solve {p['pyamg_ms']:.2f} ms "
+              f"({p['pyamg_iters']} it)")
+    if e["peers"]:
+        print(f"   MIC(0)-PCG speedup: {e['speedup_vs_scipy_cg']:.2f}x vs scipy CG "
+              "(target >= 1.5), "
+              f"{e['speedup_vs_pyamg']:.2f}x vs pyamg (target >= 2)")
+    if t1 != tmax:
+        print(f"   particle stages {e['threads'][str(t1)]['particle_stages_ms']:.2f} ms "
+              f"({t1} thread) vs {e['particle_stages_ms']:.2f} ms ({tmax}) -> "
+              f"{e['particle_speedup']:.2f}x (target >= 1.6)")
+    sys.stdout.flush()

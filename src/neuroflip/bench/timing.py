@@ -1,0 +1,64 @@
+"""Timing a simulation and its stages: median ms per frame of every stage over the frames
+after a warm-up, and the fastest of a few repeats of one call."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numba
+from omegaconf import OmegaConf
+
+from neuroflip.pipeline.config import build_simulation
+from neuroflip.sim.simulation import PARTICLE_STAGES
+
+
+def median(xs):
+    return float(statistics.median(xs)) if xs else float("nan")
+
+
+def timed(fn, repeats):
+    """(median ms over ``repeats`` calls of fn, fn's last result)."""
+    ts, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append((time.perf_counter() - t0) * 1e3)
+    return median(ts), out
+
+
+def measure_run(cfg, resolution, threads, warmup, frames, keep_systems=0):
+    """Run the config's scene at ``resolution`` with ``threads`` numba threads: per-frame
+    stage ms over the ``frames`` after ``warmup`` (medians), and up to ``keep_systems``
+    Poisson systems of the measured frames (detached copies)."""
+    numba.set_num_threads(threads)
+    c = cfg.copy()
+    OmegaConf.update(c, "resolution", resolution)
+    OmegaConf.update(c, "frames", warmup + frames)
+    sim = build_simulation(c)
+    for _ in range(warmup):
+        sim.advance_frame()
+    per_frame, rows, systems = [], [], []
+    every = max(1, frames // max(keep_systems, 1))
+    for f in range(frames):
+        before = dict(sim.stage_ms)
+        rows.append(sim.advance_frame())
+        per_frame.append({k: v - before.get(k, 0.0) for k, v in sim.stage_ms.items()})
+        if keep_systems and f % every == 0 and len(systems) < keep_systems:
+            systems.append(sim.last_system.detached())
+    stages = sorted(per_frame[0])
+    med = {k: median([p[k] for p in per_frame]) for k in stages}
+    non_pressure = [sum(v for k, v in p.items() if k != "solve") for p in per_frame]
+    particle = [sum(p[k] for k in PARTICLE_STAGES) for p in per_frame]
+    return {
+        "stage_ms": med,
+        "non_pressure_ms": median(non_pressure),
+        "solve_ms": med["solve"],
+        "particle_stages_ms": median(particle),
+        "step_ms": median([r["step_ms"] for r in rows]),
+        "particles": int(median([r["particles"] for r in rows])),
+        "fluid_cells": int(median([r["fluid_cells"] for r in rows])),
+        "pcg_iters_per_frame": median([r["solver_iters"] for r in rows]),
+        "substeps_per_frame": median([r["substeps"] for r in rows]),
+        "grid": list(sim.grid.shape),
+    }, systems
