@@ -1,0 +1,63 @@
+"""neuroflip-bench's measuring tasks end to end at toy sizes (the Pareto bench and the
+stress suite have their own files): each runs, prints its figures and writes its JSON
+with the fields the README's tables come from."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+BENCH = shutil.which("neuroflip-bench") or os.path.join(os.path.dirname(sys.executable),
+                                                        "neuroflip-bench")
+
+
+def bench(tmp_path, *args):
+    out = tmp_path / "run"
+    p = subprocess.run([BENCH, f"hydra.run.dir={out}", *args], capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return out, p.stdout
+
+
+def test_sim_task_times_every_stage_and_the_peers(tmp_path):
+    out, text = bench(tmp_path, "task=sim", "resolutions=[16]", "warmup_frames=2", "frames=2",
+                      "peer_systems=1", "peer_repeats=1")
+    e = json.load(open(out / "bench_sim.json"))["resolutions"]["16"]
+    assert {"advect", "p2g", "g2p", "level_set", "solve", "project"} <= set(e["stage_ms"])
+    assert e["non_pressure_over_solve"] > 0 and set(e["threads"]) == {"1", "2"}
+    assert e["peers"] and e["peers"][0]["scipy_cg_residual"] <= 1e-5 * 1.0001
+    assert e["speedup_vs_scipy_cg"] > 0 and "MIC(0)-PCG speedup" in text
+
+
+def test_table1_task_writes_the_table(tmp_path):
+    out, _ = bench(tmp_path, "task=table1", "table1.scenes=[drop]", "table1.resolutions=[16]",
+                   "table1.solvers=[pcg,nn]", "table1.warmup_frames=9", "table1.frames=1")
+    rows = json.load(open(out / "table1.json"))["rows"]
+    assert [r["solver"] for r in rows] == ["pcg", "nn"]
+    assert rows[0]["residual_max"] <= 1e-5 and rows[1]["iters_per_frame"] == 1
+    md = (out / "table1.md").read_text()
+    assert "| drop | 16 |" in md and (out / "table1.csv").is_file()
+
+
+def test_nn_speed_task_compares_the_network_with_pcg(tmp_path):
+    out, text = bench(tmp_path, "task=nn_speed", "nn_speed.resolutions=[16]",
+                      "nn_speed.warmup_frames=9", "nn_speed.systems=1", "peer_repeats=1")
+    r = json.load(open(out / "nn_speed.json"))
+    e = r["resolutions"]["16"]
+    assert r["flops_per_cell"] == 2 * (28 * 56 + 3 * 56 * 56 + 56) and r["peak_gflops"] > 0
+    assert e["speedup"] > 0 and e["features_ns_per_cell"] > 0 and 0 < e[
+        "forward_fraction_of_peak"] < 1.5
+    assert "of fp32 peak" in text
+
+
+@pytest.mark.parametrize("scene", ["drop"])
+def test_restrictions_task_measures_on_and_off(tmp_path, scene):
+    out, _ = bench(tmp_path, "task=restrictions", f"restrictions.scenes=[{scene}]",
+                   "restrictions.resolution=16", "restrictions.warmup_frames=1",
+                   "restrictions.frames=1")
+    e = json.load(open(out / "restrictions.json"))[scene]
+    assert set(e) >= {"on", "grid_off", "off", "speedup", "speedup_solve", "fluid_cells"}
+    assert e["on"]["step_ms"] > 0 and e["fluid_cells"] <= e["grid_cells"]
