@@ -6,6 +6,8 @@
 #   neuroflip-bench task=pareto          # run time against error for every solver setting
 #   neuroflip-bench task=stress          # long runs and odd scenes, judged (exit 1 on a failure)
 #   neuroflip-bench task=restrictions    # what the active region and FLUID-only solve buy
+#   neuroflip-bench task=free_surface    # cell vs ghost-fluid surface: standing waves, rest
+#   neuroflip-bench task=volume          # the volume correction off and on: volume, energy, front
 defaults:
   - scene: dam_break
   - solver: pcg
@@ -85,3 +87,19 @@ stress:              # neuroflip-bench task=stress: long runs and odd scenes (ne
   families: 100      # randomized scenes of the random_families case
   frames_scale: 1    # every case's frame count times this (0.1 for a quick look)
   figures_dir: null  # e.g. docs/figures: copy stress.md and stress_tank.png there
+
+free_surface:        # neuroflip-bench task=free_surface: the free-surface conditions measured
+  conditions: [cell, ghost]
+  resolutions: [32, 48, 64]   # conf/scene/sloshing.yaml (a 0.03 m wave: 0.96-1.92 cells)
+  frames: 240        # 4 s, three periods of 1.32 s
+  periods: 2         # period and damping over the first two periods
+  small_wave: {resolution: 64, amplitude: 0.0078, frames: 300}   # half a cell
+  rest_frames: 60    # conf/scene/hydrostatic.yaml
+
+volume:              # neuroflip-bench task=volume: the volume correction off and on, PCG
+  scenes:
+    - {scene: dam_break, resolution: 64, frames: 200}
+    - {scene: dam_obstacles, resolution: 48, frames: 200}
+  settings:          # name: sim.* overrides
+    uncorrected: {volume_correction: false}
+    corrected: {volume_correction: true}

@@ -61,3 +61,26 @@ def test_restrictions_task_measures_on_and_off(tmp_path, scene):
     e = json.load(open(out / "restrictions.json"))[scene]
     assert set(e) >= {"on", "grid_off", "off", "speedup", "speedup_solve", "fluid_cells"}
     assert e["on"]["step_ms"] > 0 and e["fluid_cells"] <= e["grid_cells"]
+
+
+def test_free_surface_task_measures_waves_and_rest(tmp_path):
+    out, text = bench(tmp_path, "task=free_surface", "free_surface.conditions=[cell,ghost]",
+                      "free_surface.resolutions=[16]", "free_surface.frames=20",
+                      "free_surface.small_wave.resolution=16", "free_surface.small_wave.frames=20",
+                      "free_surface.rest_frames=3")
+    r = json.load(open(out / "free_surface.json"))
+    assert set(r["conditions"]) == {"cell", "ghost"}
+    for e in r["conditions"].values():
+        assert {"speed_max", "pressure_error_median"} <= set(e["rest"])
+        assert {"period", "damping", "theory", "crossings"} <= set(e["sloshing"]["16"])
+    assert len(r["targets"]) == 6 and (out / "free_surface.png").stat().st_size > 5_000
+    assert "target: rest_speed_max_ghost = " in text
+
+
+def test_volume_task_compares_the_settings(tmp_path):
+    out, text = bench(tmp_path, "task=volume",
+                      "volume.scenes=[{scene: dam_break, resolution: 16, frames: 5}]")
+    r = json.load(open(out / "volume.json"))["scenes"]["dam_break_R16"]
+    assert set(r) == {"uncorrected", "corrected"}
+    assert len(r["corrected"]["volume_ratio"]) == 6 and r["corrected"]["front"][0] > 0
+    assert (out / "volume.png").is_file()

@@ -181,3 +181,42 @@ def test_joblib_multirun_shards_read_as_one_dataset(tmp_path):
     sims = list_sims(str(tmp_path / "multi_shard*.h5"))
     assert len(sims) == 4
     assert sorted({s.seed for s in sims}) == [0, 1000]
+
+
+def test_stored_ghost_fluid_target_meets_its_tolerance_from_the_file_alone(tmp_path):
+    """A record of the ghost-fluid system carries each FLUID row's diagonal: the operator
+    rebuilt from flags, diag and border alone (no level set) reproduces the stored target's
+    residual; without diag (k_c only) it would not."""
+    from neuroflip.sim.grid import FLUID
+    from neuroflip.sim.poisson import assemble_from_divergence
+
+    p, out = generate(tmp_path, "sim.free_surface=ghost", "preset.splits.val=0",
+                      "preset.splits.test=0")
+    assert p.returncode == 0, p.stderr
+    reader = FrameReader()
+    ghost_rows = 0
+    for sim in list_sims(out):
+        for fr in sim.frames:
+            arrays, attrs = reader.read(sim, fr)
+            assert arrays["diag"].dtype == np.float64
+            fluid = arrays["flags"] == FLUID
+            assert np.all(arrays["diag"][fluid] >= 1) and np.all(arrays["diag"][~fluid] == 0)
+            s = assemble_from_divergence(arrays["flags"], arrays["div"], attrs["border"],
+                                         diag_grid=arrays["diag"])
+            x = s.from_grid(np.asarray(arrays["p"], np.float64))
+            assert s.relative_residual(x) <= 1e-5 * 1.0001
+            k_c = assemble_from_divergence(arrays["flags"], arrays["div"], attrs["border"])
+            ghost_rows += int(np.sum(s.diag > k_c.diag + 1e-9))
+    assert ghost_rows > 0  # the ghost terms are there, and the file alone restores them
+    # training's L_d sees the same operator: the stored target's residual there is ~0 too
+    import torch
+
+    from neuroflip.learn.data import collate_frames, frame_sample
+    from neuroflip.learn.model import frame_losses
+
+    batch = collate_frames([dict(frame_sample("beta2", arrays, attrs), name="f")])
+    _, _, rel = frame_losses(batch["p"].to(torch.float64), {
+        k: (v.to(torch.float64) if k in ("div", "diag") else v) for k, v in batch.items()})
+    assert float(rel[0]) < 1e-4
+    c = subprocess.run([DATA, "check", str(out), "--no-progress"], capture_output=True, text=True)
+    assert c.returncode == 0, c.stdout

@@ -13,9 +13,10 @@ def _csr(s):
     return sp.csr_matrix((data, idx, ptr), shape=(s.n, s.n))
 
 
+@pytest.mark.parametrize("ghost", [False, True])
 @pytest.mark.parametrize("seed", range(6))
-def test_matrix_is_spd_on_random_masks(seed):
-    s, _, _ = random_system(seed=seed, p_fluid=0.55 + 0.05 * seed)
+def test_matrix_is_spd_on_random_masks(seed, ghost):
+    s, _, _ = random_system(seed=seed, p_fluid=0.55 + 0.05 * seed, ghost=ghost)
     A = _csr(s).toarray()
     assert s.n > 20
     np.testing.assert_array_equal(A, A.T)
@@ -27,10 +28,12 @@ def test_matrix_is_spd_on_random_masks(seed):
     np.testing.assert_allclose(A @ x, -s.laplacian(x), atol=1e-12)
 
 
+@pytest.mark.parametrize("ghost", [False, True])
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("open_sides", [None, [0, 1, 0, 1, 0, 0]])
-def test_solvers_agree_with_direct_solve(seed, open_sides):
-    s, _, _ = random_system(seed=10 + seed, p_fluid=0.75, p_solid=0.05, open_mask=open_sides)
+def test_solvers_agree_with_direct_solve(seed, open_sides, ghost):
+    s, _, _ = random_system(seed=10 + seed, p_fluid=0.75, p_solid=0.05, open_mask=open_sides,
+                            ghost=ghost)
     if s.has_singular:  # keep the comparison to uniquely solvable systems
         keep = ~s.singular[s.label]
         assert keep.any()
@@ -61,10 +64,12 @@ def test_closed_full_tank_solves():
         assert abs(r.p.mean()) < 1e-10
 
 
+@pytest.mark.parametrize("ghost", [False, True])
 @pytest.mark.parametrize("seed", range(3))
-def test_projection_leaves_residual_within_tolerance(seed):
-    """dt * div of the projected velocity equals the solver's residual (one operator)."""
-    s, (u, v, w), om = random_system(seed=20 + seed, p_fluid=0.7)
+def test_projection_leaves_residual_within_tolerance(seed, ghost):
+    """dt * div of the projected velocity equals the solver's residual (one operator: with
+    the ghost-fluid surface the face gradients use the rows' ghost values)."""
+    s, (u, v, w), om = random_system(seed=20 + seed, p_fluid=0.7, ghost=ghost)
     r = PCGSolver(tol=1e-5).solve(s)
     assert r.residual <= 1e-5
     apply_pressure_gradient(s, r.p, u, v, w, om)
@@ -84,3 +89,51 @@ def test_fixed_iteration_count():
     assert r.iterations == 37
     r = GaussSeidelSolver(tol=None, max_iters=12, check_every=5).solve(s)
     assert r.iterations == 12
+
+
+def test_ghost_terms_follow_the_level_set():
+    """diag = non-SOLID neighbours + sum over AIR ones of (1/theta - 1), theta =
+    phi_c / (phi_c - phi_n) clamped at THETA_MIN; the cell condition is theta = 1."""
+    from neuroflip.sim.grid import AIR, FLUID
+    from neuroflip.sim.poisson import THETA_MIN, assemble
+
+    flags = np.full((3, 3, 3), AIR, np.uint8)
+    flags[1, 1, 1] = FLUID
+    flags[1, 0, 1] = FLUID  # one FLUID neighbour below
+    phi = np.full(flags.shape, 0.5)
+    phi[1, 1, 1], phi[1, 0, 1] = -0.25, -1.0
+    phi[1, 2, 1] = 1e-4  # a surface at theta ~ 1 above
+    phi[0, 1, 1] = 0.25 * 1e-3  # theta -> 1 / (1 + 1e-3), nearly the cell condition
+    phi[2, 1, 1] = 0.25 / THETA_MIN  # theta = 0.25 / (0.25 + 25) < THETA_MIN: clamped
+    z = [np.zeros((4, 3, 3)), np.zeros((3, 4, 3)), np.zeros((3, 3, 4))]
+    args = (flags, np.zeros(3, np.int64), np.array(flags.shape), np.zeros(6, np.uint8), *z,
+            0.01, 0.1, 1000.0)
+    cell = assemble(*args)
+    ghost = assemble(*args, phi=phi)
+    c = int(np.nonzero((cell.cells == [1, 1, 1]).all(axis=1))[0][0])
+    assert cell.diag[c] == 6  # 5 AIR + 1 FLUID
+    theta = [0.25 / (0.25 + 1e-4), 0.25 / (0.25 + 0.25e-3), THETA_MIN, 1 / 3, 1 / 3]  # z: 0.5
+    assert np.isclose(ghost.diag[c], 1 + sum(1 / t for t in theta))
+
+
+def test_volume_correction_changes_the_right_hand_side_only():
+    """d_hat -= k (f - 1): overfull cells get a positive divergence target (they expand),
+    underfull interior cells a negative one; an underfull surface cell is left alone."""
+    from neuroflip.sim.grid import AIR, FLUID
+    from neuroflip.sim.poisson import assemble
+
+    flags = np.full((5, 4, 3), FLUID, np.uint8)
+    flags[:, 3, :] = AIR  # the top layer is air: row y = 2 is the surface
+    f = np.ones(flags.shape)
+    f[1, 1, 1], f[2, 1, 1], f[3, 2, 1], f[1, 2, 1] = 1.2, 0.9, 0.6, 1.3
+    z = [np.zeros((6, 4, 3)), np.zeros((5, 5, 3)), np.zeros((5, 4, 4))]
+    args = (flags, np.zeros(3, np.int64), np.array(flags.shape), np.zeros(6, np.uint8), *z,
+            0.01, 0.1, 1000.0)
+    plain = assemble(*args)
+    corr = assemble(*args, density=f, stiffness=0.5)
+    np.testing.assert_array_equal(plain.diag, corr.diag)
+    np.testing.assert_array_equal(plain.nbr, corr.nbr)
+    d = corr.to_grid(corr.d_hat)
+    assert np.isclose(d[1, 1, 1], -0.1) and np.isclose(d[2, 1, 1], 0.05)  # interior: both
+    assert np.isclose(d[1, 2, 1], -0.15) and d[3, 2, 1] == 0.0  # surface: excess only
+    assert np.count_nonzero(d) == 3

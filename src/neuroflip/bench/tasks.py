@@ -4,12 +4,14 @@ that the command writes to that JSON file."""
 
 from __future__ import annotations
 
+from neuroflip.bench.free_surface import bench_free_surface
 from neuroflip.bench.nn_speed import bench_nn_speed
 from neuroflip.bench.pareto import bench_pareto
 from neuroflip.bench.restrictions import bench_restrictions
 from neuroflip.bench.sim_speed import bench_sim
 from neuroflip.bench.stress import bench_stress
 from neuroflip.bench.table1 import bench_table1
+from neuroflip.bench.volume import bench_volume
 
 TASKS = {
     "sim": (bench_sim, "bench_sim.json"),
@@ -18,4 +20,6 @@ TASKS = {
     "restrictions": (bench_restrictions, "restrictions.json"),
     "pareto": (bench_pareto, "pareto.json"),
     "stress": (bench_stress, "stress.json"),
+    "free_surface": (bench_free_surface, "free_surface.json"),
+    "volume": (bench_volume, "volume.json"),
 }

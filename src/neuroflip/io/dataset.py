@@ -1,6 +1,6 @@
 """HDF5 frame records: one file per simulation, an index file of external links.
 
-Layout (schema 1):
+Layout (schema 2; schema 1 had no ``diag``, read as the cell-centred k_c):
 
     INDEX.h5                      attrs: schema, config (YAML), created
       sims/<name> -> ExternalLink(<INDEX stem>.sims/<name>.h5, "/")
@@ -12,6 +12,8 @@ Layout (schema 1):
         flags uint8 (bx, by, bz)          the active box of the grid, from ``origin``
         p, div float64 (bx, by, bz)       target p_hat and d_hat (float64: float32
                                           rounding alone would cost ~1e-5 of residual)
+        diag float64 (bx, by, bz)         each FLUID row's diagonal (ghost terms
+                                          included; 0 elsewhere; schema 2 on)
         p_prev, phi float32 (bx, by, bz)
         u_star, u_prev float32 (3, bx, by, bz)
 
@@ -39,10 +41,12 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-SCHEMA = 1
-FIELDS = ("flags", "p_prev", "p", "div", "phi", "u_star", "u_prev")
-DTYPES = {"flags": np.uint8, "p": np.float64, "div": np.float64, "p_prev": np.float32,
-          "phi": np.float32, "u_star": np.float32, "u_prev": np.float32}
+SCHEMA = 2
+FIELDS = ("flags", "p_prev", "p", "div", "diag", "phi", "u_star", "u_prev")
+DTYPES = {"flags": np.uint8, "p": np.float64, "div": np.float64, "diag": np.float64,
+          "p_prev": np.float32, "phi": np.float32, "u_star": np.float32, "u_prev": np.float32}
+# fields a record of an older schema may lack: a read leaves them out
+OPTIONAL = ("diag",)
 
 
 class DatasetError(RuntimeError):
@@ -225,7 +229,7 @@ class FrameReader:
     def read(self, sim: SimInfo, frame: str, fields=FIELDS):
         try:
             g = self._file(str(sim.path))["frames"][frame]
-            out = {f: g[f][()] for f in fields}
+            out = {f: g[f][()] for f in fields if not (f in OPTIONAL and f not in g)}
             attrs = dict(g.attrs)
         except (OSError, KeyError) as e:
             raise DatasetError(f"{sim.path} (simulation {sim.name}, frame {frame}): {e}") from None

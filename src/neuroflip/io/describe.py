@@ -19,7 +19,8 @@ from neuroflip.sim.poisson import assemble_from_divergence
 
 
 def frame_residual(arrays, attrs):
-    s = assemble_from_divergence(arrays["flags"], arrays["div"], attrs["border"])
+    s = assemble_from_divergence(arrays["flags"], arrays["div"], attrs["border"],
+                                 diag_grid=arrays.get("diag"))
     return s.relative_residual(s.from_grid(np.asarray(arrays["p"], np.float64))), s.n
 
 
@@ -36,7 +37,7 @@ def check_datasets(paths, tol, progress=True):
     for sim in sims:
         for fr in sim.frames:
             try:
-                arrays, attrs = reader.read(sim, fr, ("flags", "p", "div"))
+                arrays, attrs = reader.read(sim, fr, ("flags", "p", "div", "diag"))
                 res, _ = frame_residual(arrays, attrs)
             except DatasetError as e:
                 errors.append(str(e))
@@ -82,7 +83,9 @@ def describe_datasets(paths, max_frames=None):
             if not full:
                 continue
             for f, st in stats.items():
-                a = arrays[f]
+                a = arrays.get(f)  # optional fields (diag) are absent from older records
+                if a is None:
+                    continue
                 v = a[:, fluid] if a.ndim == 4 else a[fluid]
                 if v.size:
                     st[0] = min(st[0], float(v.min()))

@@ -19,7 +19,8 @@ from neuroflip.learn.operator import frame_system
 
 def frame_sample(variant, arrays, attrs):
     """Features, target and operator of one frame record (numpy arrays)."""
-    cells, nbr, diag, d_hat = frame_system(arrays["flags"], arrays["div"], attrs["border"])
+    cells, nbr, diag, d_hat = frame_system(arrays["flags"], arrays["div"], attrs["border"],
+                                           arrays.get("diag"))
     x = build_features(variant, cells, arrays)
     p = arrays["p"][cells[:, 0], cells[:, 1], cells[:, 2]]
     return {"x": x, "p": p.astype(np.float32), "div": d_hat.astype(np.float32),
@@ -33,7 +34,7 @@ class FrameDataset(Dataset):
         check_variant(variant)
         self.variant = variant
         self.items = [(s, f) for s in sims for f in s.frames]
-        self.fields = tuple(dict.fromkeys(NEEDS[variant] + ("p",)))
+        self.fields = tuple(dict.fromkeys(NEEDS[variant] + ("p", "diag")))
         self.reader = FrameReader()
 
     def __len__(self):

@@ -1,9 +1,11 @@
 """DESIGN.md's discrete operator on FLUID cells, for L_d and residuals in torch.
 
-L p_c = sum over FLUID neighbours of p_n - k_c p_c, where k_c counts non-SOLID
-neighbours (AIR ones hold p = 0, the free-surface condition; SOLID ones are
-Neumann and drop out). The neighbour table and k_c come from the simulator's
-own assembly of the frame record, so training and simulation share one operator.
+L p_c = sum over FLUID neighbours of p_n - diag_c p_c, where diag_c is the
+record's stored diagonal: the non-SOLID neighbour count k_c (AIR ones hold
+p = 0, SOLID ones are Neumann and drop out) plus the ghost-fluid terms of the
+free surface where the simulation used them. The neighbour table comes from the
+simulator's own assembly of the frame record, so training and simulation share
+one operator.
 """
 
 from __future__ import annotations
@@ -14,10 +16,11 @@ import torch
 from neuroflip.sim.poisson import operator_tables
 
 
-def frame_system(flags, div, border):
+def frame_system(flags, div, border, diag=None):
     """The frame's system: cells (n, 3), neighbour table (n, 6; -1 = not FLUID),
-    k_c (n,), d_hat (n,)."""
-    cells, nbr, diag, _, _ = operator_tables(np.ascontiguousarray(flags), np.asarray(border))
+    the diagonal (n,; the stored ``diag``, or k_c for records without one), d_hat (n,)."""
+    cells, nbr, diag, _, _ = operator_tables(np.ascontiguousarray(flags), np.asarray(border),
+                                             diag)
     d = np.asarray(div)[cells[:, 0], cells[:, 1], cells[:, 2]]
     return cells, nbr, diag, d
 

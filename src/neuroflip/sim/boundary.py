@@ -2,7 +2,7 @@
 
 from numba import njit, prange
 
-from neuroflip.sim.grid import FLUID, SOLID
+from neuroflip.sim.grid import AIR, FLUID, SOLID
 
 
 @njit(parallel=True, cache=True)
@@ -13,6 +13,18 @@ def mark_fluid(flags, count, lo, hi):
             for k in range(lo[2], hi[2]):
                 if count[i, j, k] > 0 and flags[i, j, k] != SOLID:
                     flags[i, j, k] = FLUID
+
+
+@njit(parallel=True, cache=True)
+def unmark_outside(flags, phi, lo, hi):
+    """FLUID cells of the box that the level set puts outside the liquid (phi >= 0) become
+    AIR: the ghost-fluid condition needs every FLUID cell inside its own surface (a cell
+    holding a few particles beside a surface that passes below its centre)."""
+    for i in prange(lo[0], hi[0]):
+        for j in range(lo[1], hi[1]):
+            for k in range(lo[2], hi[2]):
+                if flags[i, j, k] == FLUID and phi[i, j, k] >= 0.0:
+                    flags[i, j, k] = AIR
 
 
 @njit(inline="always", cache=True)

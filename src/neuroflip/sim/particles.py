@@ -7,16 +7,21 @@ from numba import njit, prange
 from neuroflip.sim.interp import gradient, sample, sample_velocity
 
 
-def seed_particles(liquid_mask_fn, solid, dx, rng):
+def seed_particles(liquid_mask_fn, solid, dx, rng, jitter=1.0):
     """Seed 2x2x2 jittered particles per cell: one per sub-cell, kept where the sub-cell
     point lies inside the liquid (``liquid_mask_fn(points) -> bool``) and outside solids.
+    ``jitter`` is the width of the uniform random offset around the sub-cell's centre, as
+    a share of the sub-cell (1: anywhere in it; 0: a regular lattice).
 
     Returns (positions (n, 3) in metres, number of points dropped inside obstacles).
     """
     nx, ny, nz = solid.shape
     ii, jj, kk = np.meshgrid(np.arange(2 * nx), np.arange(2 * ny), np.arange(2 * nz), indexing="ij")
     sub = np.stack([ii.ravel(), jj.ravel(), kk.ravel()], axis=1).astype(np.float64)
-    pts = (sub + rng.random(sub.shape)) * (0.5 * dx)
+    off = rng.random(sub.shape)
+    if jitter != 1.0:  # (the same draws, so jitter 1 keeps every earlier scene bit for bit)
+        off = 0.5 + jitter * (off - 0.5)
+    pts = (sub + off) * (0.5 * dx)
     inside = liquid_mask_fn(pts)
     pts = pts[inside]
     cells = np.minimum((pts / dx).astype(np.int64), np.array([nx - 1, ny - 1, nz - 1]))

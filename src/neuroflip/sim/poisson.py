@@ -8,6 +8,14 @@ that the i-1, j-1, k-1 neighbours of a cell always come earlier (what MIC(0)
 needs). A = -L is symmetric positive definite on every FLUID region that
 touches AIR; a region that touches none (a closed, full tank) is singular and
 is solved with zero-mean d_hat and zero-mean p_hat.
+
+The free-surface condition is either cell-centred (an AIR neighbour holds
+p_hat = 0 at its centre) or ghost-fluid (Gibou et al. 2002, Enright, Nguyen &
+Fedkiw 2003): p_hat = 0 where the level set crosses zero between the cell and
+its AIR neighbour, a fraction theta = phi_c / (phi_c - phi_n) of the way; the
+ghost value p_n = p_c (1 - 1/theta) makes the row's AIR coefficient 1/theta
+instead of 1, so ``diag`` = (non-SOLID neighbours) + sum over AIR ones of
+(1/theta - 1). It changes the diagonal only: A stays symmetric positive definite.
 """
 
 from __future__ import annotations
@@ -23,6 +31,25 @@ from neuroflip.sim.grid import AIR, FLUID, SOLID
 _DI = np.array([-1, 1, 0, 0, 0, 0])
 _DJ = np.array([0, 0, -1, 1, 0, 0])
 _DK = np.array([0, 0, 0, 0, -1, 1])
+
+# The smallest theta of the ghost-fluid condition. theta -> 0 (the surface right at a
+# FLUID cell's centre) sends its row's coefficient 1/theta, and the face gradient
+# -p_c/theta, to infinity; with 0.01 the diagonal stays below 6 + 99 (PCG's condition
+# number grows by at most that factor), and moving a surface that close to the centre
+# onto theta = 0.01 shifts it by at most 1% of a cell, far below the level set's own
+# error. Bridson's book clamps at the same order.
+THETA_MIN = 0.01
+NO_PHI = np.zeros((0, 0, 0))  # "no level set": the cell-centred condition
+
+
+@njit(inline="always", cache=True)
+def ghost_theta(phi_c, phi_n, theta_min):
+    """Where the surface lies between a FLUID cell and its AIR neighbour, as a fraction of
+    the distance between their centres (phi linear between them), clamped to
+    [theta_min, 1]; 1 where phi does not change sign (the cell-centred condition)."""
+    if phi_c < 0.0 and phi_n > 0.0:
+        return max(phi_c / (phi_c - phi_n), theta_min)
+    return 1.0
 
 
 @njit(cache=True)
@@ -47,27 +74,33 @@ def _number_fluid_cells(flags, lo, hi, index):
 
 
 @njit(parallel=True, cache=True)
-def _neighbours(flags, cells, index, lo, open_mask, nbr, diag, touches_air):
+def _neighbours(flags, cells, index, lo, open_mask, nbr, diag, touches_air, phi, theta_min):
+    """FLUID neighbours, diagonal and AIR contact of every FLUID cell. ``phi`` (phi_hat on
+    the grid) gives the ghost-fluid coefficient of each AIR neighbour in the grid; an
+    empty phi is the cell-centred condition. Outside an open side is AIR at its centre."""
     nx, ny, nz = flags.shape
+    ghost = phi.size > 0
     for c in prange(cells.shape[0]):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
-        kc = 0
+        kc = 0.0
         air = False
         for d in range(6):
             a, b, e = i + _DI[d], j + _DJ[d], k + _DK[d]
             nbr[c, d] = -1
             if a < 0 or a >= nx or b < 0 or b >= ny or e < 0 or e >= nz:
                 if open_mask[d]:  # outside an open side is AIR
-                    kc += 1
+                    kc += 1.0
                     air = True
                 continue
             f = flags[a, b, e]
             if f == SOLID:
                 continue
-            kc += 1
             if f == FLUID:
+                kc += 1.0
                 nbr[c, d] = index[a - lo[0], b - lo[1], e - lo[2]]
             else:
+                kc += 1.0 / ghost_theta(phi[i, j, k], phi[a, b, e], theta_min) if ghost \
+                    else 1.0
                 air = True
         diag[c] = kc
         touches_air[c] = air
@@ -112,6 +145,17 @@ def _divergence(u, v, w, cells, scale, out):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
         out[c] = scale * (u[i + 1, j, k] - u[i, j, k] + v[i, j + 1, k] - v[i, j, k]
                           + w[i, j, k + 1] - w[i, j, k])
+
+
+@njit(parallel=True, cache=True)
+def _volume_source(d_hat, cells, density, touches_air, stiffness):
+    """d_hat -= stiffness * (f - 1), f the particles' volume fraction: overfull cells
+    (f > 1) then expand and, inside the liquid, underfull ones contract. Cells at the
+    surface are underfull by nature (partly filled): only their excess counts."""
+    for c in prange(cells.shape[0]):
+        e = density[cells[c, 0], cells[c, 1], cells[c, 2]] - 1.0
+        if e > 0.0 or not touches_air[c]:
+            d_hat[c] -= stiffness * e
 
 
 @njit(inline="always", cache=True)
@@ -165,11 +209,14 @@ def project_out_mean(x, label, singular, counts):
 
 
 @njit(parallel=True, cache=True)
-def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask):
-    """u -= scale * (p_right - p_left) on faces between two non-solid cells, one FLUID."""
+def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask, phi, theta_min):
+    """u -= scale * (p_right - p_left) on faces between two non-solid cells, one FLUID. An
+    AIR side holds 0, or with ``phi`` (non-empty: the ghost-fluid condition) the ghost
+    value p_c (1 - 1/theta) of the rows of the system."""
     nx, ny, nz = flags.shape
     n = flags.shape[axis]
     bx, by, bz = p_grid_index.shape
+    ghost = phi.size > 0
     i1 = lo[0] + bx + (1 if axis == 0 else 0)
     j1 = lo[1] + by + (1 if axis == 1 else 0)
     k1 = lo[2] + bz + (1 if axis == 2 else 0)
@@ -183,6 +230,7 @@ def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask):
                 lk = k - 1 if axis == 2 else k
                 pl = 0.0
                 lf = False
+                inside_l = idx > 0
                 if idx == 0:
                     if open_mask[2 * axis] == 0:
                         continue
@@ -195,6 +243,7 @@ def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask):
                         pl = p[p_grid_index[li - lo[0], lj - lo[1], lk - lo[2]]]
                 pr = 0.0
                 rf = False
+                inside_r = idx < n
                 if idx == n:
                     if open_mask[2 * axis + 1] == 0:
                         continue
@@ -205,8 +254,16 @@ def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask):
                     if f == FLUID:
                         rf = True
                         pr = p[p_grid_index[i - lo[0], j - lo[1], k - lo[2]]]
-                if lf or rf:
-                    vel[i, j, k] -= scale * (pr - pl)
+                if not (lf or rf):
+                    continue
+                if ghost and lf != rf and inside_l and inside_r:
+                    if lf:  # AIR on the right
+                        pr = pl * (1.0 - 1.0 / ghost_theta(phi[li, lj, lk], phi[i, j, k],
+                                                           theta_min))
+                    else:
+                        pl = pr * (1.0 - 1.0 / ghost_theta(phi[i, j, k], phi[li, lj, lk],
+                                                           theta_min))
+                vel[i, j, k] -= scale * (pr - pl)
 
 
 @njit(parallel=True, cache=True)
@@ -236,7 +293,7 @@ class PoissonSystem:
     index: np.ndarray  # box-local int32, -1 where not FLUID
     nbr: np.ndarray  # (n, 6) int32, FLUID neighbour or -1
     diag: np.ndarray  # (n,) float64: k_c
-    d_hat: np.ndarray  # (n,) dt * div(u*), singular regions made zero-mean
+    d_hat: np.ndarray  # (n,) dt * div(u*) (minus the volume source), singular regions zero-mean
     label: np.ndarray  # (n,) region of each cell
     singular: np.ndarray  # (regions,) bool: region touches no AIR
     counts: np.ndarray  # (regions,) cells per region
@@ -245,6 +302,10 @@ class PoissonSystem:
     rho: float
     extras: dict = field(default_factory=dict)
     frame: int = 0  # frames completed before this step (the NN solver's warm-up counts them)
+    # phi_hat on the grid behind the ghost-fluid terms of diag (the face gradients need
+    # the same); empty for the cell-centred condition
+    ghost_phi: np.ndarray = field(default_factory=lambda: NO_PHI)
+    theta_min: float = THETA_MIN
 
     @property
     def n(self) -> int:
@@ -253,7 +314,7 @@ class PoissonSystem:
     def detached(self) -> PoissonSystem:
         """A copy that later steps cannot change: ``flags`` and the extras are views of
         the simulation's live grids (a bench that keeps systems must keep these)."""
-        return replace(self, flags=self.flags.copy(),
+        return replace(self, flags=self.flags.copy(), ghost_phi=self.ghost_phi.copy(),
                        extras={k: np.array(v, copy=True) for k, v in self.extras.items()})
 
     @property
@@ -317,9 +378,14 @@ class PoissonSystem:
         return v, c.astype(np.int64), np.cumsum(indptr)
 
 
-def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho) -> PoissonSystem:
+def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho, phi=None,
+             theta_min=THETA_MIN, density=None, stiffness=0.0) -> PoissonSystem:
     """Number the FLUID cells of the box, find their neighbours and regions, and take
-    d_hat = dt * div(u*) from the face velocities (m/s)."""
+    d_hat = dt * div(u*) from the face velocities (m/s). ``phi`` (phi_hat on the grid)
+    selects the ghost-fluid free surface; None, the cell-centred one. ``density`` (the
+    particles' volume fraction on the grid) with ``stiffness`` > 0 adds the volume
+    correction's source to d_hat (it changes the right-hand side only)."""
+    ghost_phi = NO_PHI if phi is None else np.ascontiguousarray(phi, np.float64)
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
     index = np.empty(tuple(np.maximum(hi - lo, 0)), np.int32)
@@ -328,16 +394,19 @@ def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho) -> PoissonSystem:
     nbr = np.empty((n, 6), np.int32)
     diag = np.empty(n)
     touches_air = np.empty(n, np.bool_)
-    _neighbours(flags, cells, index, lo, open_mask, nbr, diag, touches_air)
+    _neighbours(flags, cells, index, lo, open_mask, nbr, diag, touches_air, ghost_phi,
+                float(theta_min))
     label, has_air = _components(nbr, touches_air)
     singular = ~has_air
     counts = np.bincount(label, minlength=singular.shape[0]).astype(np.float64)
     d_hat = np.empty(n)
     _divergence(u, v, w, cells, dt / dx, d_hat)
+    if density is not None and stiffness > 0:
+        _volume_source(d_hat, cells, density, touches_air, float(stiffness))
     if singular.any():
         project_out_mean(d_hat, label, singular, counts)
     return PoissonSystem(flags, lo, hi, cells, index, nbr, diag, d_hat, label, singular,
-                         counts, dt, dx, rho)
+                         counts, dt, dx, rho, ghost_phi=ghost_phi, theta_min=float(theta_min))
 
 
 def embed_in_box(s: PoissonSystem):
@@ -361,14 +430,16 @@ def embed_in_box(s: PoissonSystem):
     big = PoissonSystem(s.flags, s.lo, s.hi, cells,
                         np.arange(N, dtype=np.int32).reshape(shape), nbr, diag, d_hat, label,
                         np.append(s.singular, False), np.append(s.counts, float(N - s.n)),
-                        s.dt, s.dx, s.rho, s.extras, s.frame)
+                        s.dt, s.dx, s.rho, s.extras, s.frame, s.ghost_phi, s.theta_min)
     return big, pos
 
 
-def operator_tables(flags, open_mask):
+def operator_tables(flags, open_mask, diag_grid=None):
     """FLUID cells (n, 3) of an array of flags in C order, their FLUID neighbours (n, 6;
-    -1 where not FLUID) and k_c; beyond the array's sides lies AIR where ``open_mask``
-    says so, else SOLID. The part of ``assemble`` a stored frame needs."""
+    -1 where not FLUID) and the diagonal; beyond the array's sides lies AIR where
+    ``open_mask`` says so, else SOLID. The part of ``assemble`` a stored frame needs: its
+    diagonal is the stored ``diag`` (ghost terms included) where given, else k_c (the
+    cell-centred condition, and records made before ``diag`` was stored)."""
     lo = np.zeros(3, np.int64)
     hi = np.array(flags.shape, np.int64)
     index = np.empty(flags.shape, np.int32)
@@ -377,14 +448,20 @@ def operator_tables(flags, open_mask):
     nbr = np.empty((n, 6), np.int32)
     diag = np.empty(n)
     touches_air = np.empty(n, np.bool_)
-    _neighbours(flags, cells, index, lo, np.asarray(open_mask, np.uint8), nbr, diag, touches_air)
+    _neighbours(flags, cells, index, lo, np.asarray(open_mask, np.uint8), nbr, diag, touches_air,
+                NO_PHI, THETA_MIN)
+    if diag_grid is not None:
+        diag = np.ascontiguousarray(np.asarray(diag_grid)[cells[:, 0], cells[:, 1], cells[:, 2]],
+                                    np.float64)
     return cells, nbr, diag, index, touches_air
 
 
-def assemble_from_divergence(flags, d_hat_grid, open_mask, dt=1.0, dx=1.0, rho=1.0):
+def assemble_from_divergence(flags, d_hat_grid, open_mask, dt=1.0, dx=1.0, rho=1.0,
+                             diag_grid=None):
     """The system of a stored frame record: FLUID cells of ``flags`` with their stored
-    d_hat; beyond the array's sides lies AIR where ``open_mask`` says so, else SOLID."""
-    cells, nbr, diag, index, touches_air = operator_tables(flags, open_mask)
+    d_hat (and ``diag`` where stored); beyond the array's sides lies AIR where
+    ``open_mask`` says so, else SOLID."""
+    cells, nbr, diag, index, touches_air = operator_tables(flags, open_mask, diag_grid)
     lo = np.zeros(3, np.int64)
     hi = np.array(flags.shape, np.int64)
     label, has_air = _components(nbr, touches_air)
@@ -399,7 +476,8 @@ def apply_pressure_gradient(system: PoissonSystem, p_hat, u, v, w, open_mask):
     """u_til -= p_hat_right - p_hat_left, i.e. u -= (dx / dt) * (p_hat_r - p_hat_l) in m/s."""
     scale = system.dx / system.dt
     for axis, vel in enumerate((u, v, w)):
-        _apply_gradient(vel, axis, system.index, p_hat, system.lo, scale, system.flags, open_mask)
+        _apply_gradient(vel, axis, system.index, p_hat, system.lo, scale, system.flags, open_mask,
+                        system.ghost_phi, system.theta_min)
 
 
 def divergence(system: PoissonSystem, u, v, w) -> np.ndarray:

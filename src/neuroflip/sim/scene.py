@@ -122,6 +122,10 @@ class SimParams:
     seed: int = 0
     active_region: bool = True
     fluid_only: bool = True
+    free_surface: str = "cell"  # cell | ghost (see sim/poisson.py)
+    volume_correction: bool = False  # the rest-density source in d_hat (sim/poisson.py)
+    volume_stiffness: float = 0.5  # the share of a cell's volume error corrected per step
+    jitter: float = 1.0  # seeding: particles anywhere in their sub-cell (1) .. at its centre (0)
 
     @classmethod
     def from_dict(cls, d, prefix="sim"):
@@ -130,12 +134,19 @@ class SimParams:
                   ("flip_ratio", 0 <= p.flip_ratio <= 1, "a number in [0, 1]"),
                   ("max_substeps", int(p.max_substeps) >= 1, "an integer >= 1"),
                   ("band", p.band >= 2, "a number >= 2 (cells)"),
-                  ("rho", p.rho > 0, "a number > 0 (kg/m^3)")]
+                  ("rho", p.rho > 0, "a number > 0 (kg/m^3)"),
+                  ("free_surface", p.free_surface in FREE_SURFACES,
+                   f"one of {list(FREE_SURFACES)}"),
+                  ("volume_stiffness", 0 <= p.volume_stiffness <= 1, "a number in [0, 1]"),
+                  ("jitter", 0 <= p.jitter <= 1, "a number in [0, 1]")]
         for key, ok, what in checks:
             if not ok:
                 raise ConfigError(f"{prefix}.{key}", getattr(p, key), what)
         p.max_substeps = int(p.max_substeps)
         return p
+
+
+FREE_SURFACES = ("cell", "ghost")
 
 
 @dataclass
@@ -149,8 +160,9 @@ class InitialState:
     removed_in_solids: int
 
 
-def build_initial_state(spec: SceneSpec, seed: int = 0, mesh_loader=None, array_loader=None):
-    """Voxelise the obstacles and seed the liquid; a pure function of (spec, seed)."""
+def build_initial_state(spec: SceneSpec, seed: int = 0, mesh_loader=None, array_loader=None,
+                        jitter: float = 1.0):
+    """Voxelise the obstacles and seed the liquid; a pure function of (spec, seed, jitter)."""
     grid = Grid(tuple(spec.size), spec.resolution, tuple(spec.open_sides))
     extent = grid.extent
     loaders = {"mesh": mesh_loader or _no_loader, "array": array_loader or _no_loader}
@@ -171,7 +183,7 @@ def build_initial_state(spec: SceneSpec, seed: int = 0, mesh_loader=None, array_
     from neuroflip.sim.particles import seed_particles
 
     rng = np.random.default_rng(seed)
-    pos, dropped = seed_particles(in_liquid, solid, grid.dx, rng)
+    pos, dropped = seed_particles(in_liquid, solid, grid.dx, rng, jitter)
     vel = np.zeros_like(pos)
     for sh in liquid:  # initial velocities, last shape wins where shapes overlap
         if "velocity" in sh:

@@ -42,7 +42,7 @@ class Simulation:
     def __init__(self, spec: SceneSpec, params: SimParams, solver: PressureSolver,
                  mesh_loader=None, array_loader=None, capture=frozenset()):
         self.spec, self.params, self.solver = spec, params, solver
-        init = build_initial_state(spec, params.seed, mesh_loader, array_loader)
+        init = build_initial_state(spec, params.seed, mesh_loader, array_loader, params.jitter)
         self.init = init
         self.grid = g = init.grid
         self.dx = g.dx
@@ -116,6 +116,8 @@ class Simulation:
 
     def _build_level_set(self):
         self.phi = levelset.liquid_level_set(self.density, self.lo, self.hi, self.params.band)
+        if self.params.free_surface == "ghost":
+            boundary.unmark_outside(self.flags, self.phi, self.lo, self.hi)
 
     def _extrapolate(self, after_projection):
         for a in range(3):
@@ -138,8 +140,12 @@ class Simulation:
             boundary.add_body_force(self.u[axis], axis, self.lo, self.hi, -a_tank * dt)
 
     def _build_system(self, dt, u_old):
+        ghost = self.params.free_surface == "ghost"
+        vc = self.params.volume_correction
         s = poisson.assemble(self.flags, self.lo, self.hi, self.open_mask, *self.u, dt,
-                             self.dx, self.params.rho)
+                             self.dx, self.params.rho, phi=self.phi if ghost else None,
+                             density=self.density if vc else None,
+                             stiffness=self.params.volume_stiffness if vc else 0.0)
         s.frame = self.frame
         # extras are crops to the active box, which holds every FLUID cell and its
         # neighbours (but at the grid's own sides, beyond which lies SOLID or AIR)
@@ -170,7 +176,7 @@ class Simulation:
         missing = RECORD_FIELDS - set(s.extras)
         if missing:
             raise RuntimeError(f"frame_record needs capture to include {sorted(missing)}")
-        return ({**s.box_fields(), "p": s.to_box(r.p)},
+        return ({**s.box_fields(), "p": s.to_box(r.p), "diag": s.to_box(s.diag)},
                 {"frame": self.frame, "step": self.steps, "time": self.time, "dt": s.dt,
                  "dx": s.dx, "rho": s.rho, "origin": np.asarray(s.lo, np.int64),
                  "border": self.crop_border(s.lo, s.hi), "residual": r.residual,
