@@ -165,7 +165,10 @@ def plot_waves(out, path):
             e = out["conditions"][cond]
             m = e["small_wave"] if key == "small" else e["sloshing"][key]
             h = np.asarray(m["series"]) / m["amplitude_m"] / 2
-            ax.plot(np.arange(len(h)) / 60.0, h, label=f"{cond} ({100 * m['period_error']:+.1f}%)")
+            err = m["period_error"]
+            ax.plot(np.arange(len(h)) / 60.0, h,
+                    label=f"{cond} ({100 * err:+.1f}%)" if np.isfinite(err) else
+                    f"{cond} (no period)")
         title = (f"R={m['resolution']}, wave {m['amplitude_cells']:.2f} cells")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("time (s)")
