@@ -4,6 +4,7 @@ with the fields the README's tables come from."""
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -14,11 +15,18 @@ BENCH = shutil.which("neuroflip-bench") or os.path.join(os.path.dirname(sys.exec
                                                         "neuroflip-bench")
 
 
-def bench(tmp_path, *args):
+TARGET = re.compile(r"^target: [A-Za-z0-9_.]+ = \S+ \((<=|<|>=|>) \S+\) (met|not met)$")
+
+
+def bench(tmp_path, *args, targets=True):
+    """Run a task; every target line it prints has the one format (and there is one)."""
     out = tmp_path / "run"
     p = subprocess.run([BENCH, f"hydra.run.dir={out}", *args], capture_output=True, text=True,
                        timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
+    lines = [line for line in p.stdout.splitlines() if line.startswith("target")]
+    assert all(TARGET.match(line) for line in lines), lines
+    assert bool(lines) == targets, lines
     return out, p.stdout
 
 
@@ -30,11 +38,13 @@ def test_sim_task_times_every_stage_and_the_peers(tmp_path):
     assert e["non_pressure_over_solve"] > 0 and set(e["threads"]) == {"1", "2"}
     assert e["peers"] and e["peers"][0]["scipy_cg_residual"] <= 1e-5 * 1.0001
     assert e["speedup_vs_scipy_cg"] > 0 and "MIC(0)-PCG speedup" in text
+    assert "target: non_pressure_over_solve_R16 = " in text and "target: pcg_vs_pyamg_R16" in text
 
 
 def test_table1_task_writes_the_table(tmp_path):
     out, _ = bench(tmp_path, "task=table1", "table1.scenes=[drop]", "table1.resolutions=[16]",
-                   "table1.solvers=[pcg,nn]", "table1.warmup_frames=9", "table1.frames=1")
+                   "table1.solvers=[pcg,nn]", "table1.warmup_frames=9", "table1.frames=1",
+                   targets=False)  # Table 1 reports; it has no target
     rows = json.load(open(out / "table1.json"))["rows"]
     assert [r["solver"] for r in rows] == ["pcg", "nn"]
     assert rows[0]["residual_max"] <= 1e-5 and rows[1]["iters_per_frame"] == 1
@@ -44,7 +54,8 @@ def test_table1_task_writes_the_table(tmp_path):
 
 def test_nn_speed_task_compares_the_network_with_pcg(tmp_path):
     out, text = bench(tmp_path, "task=nn_speed", "nn_speed.resolutions=[16]",
-                      "nn_speed.warmup_frames=9", "nn_speed.systems=1", "peer_repeats=1")
+                      "nn_speed.warmup_frames=9", "nn_speed.systems=1", "peer_repeats=1",
+                      targets=False)  # its targets are at 80^3 and 160^3
     r = json.load(open(out / "nn_speed.json"))
     e = r["resolutions"]["16"]
     assert r["flops_per_cell"] == 2 * (28 * 56 + 3 * 56 * 56 + 56) and r["peak_gflops"] > 0
@@ -53,14 +64,15 @@ def test_nn_speed_task_compares_the_network_with_pcg(tmp_path):
     assert "of fp32 peak" in text
 
 
-@pytest.mark.parametrize("scene", ["drop"])
+@pytest.mark.parametrize("scene", ["flood_city"])  # sparse: a target line
 def test_restrictions_task_measures_on_and_off(tmp_path, scene):
-    out, _ = bench(tmp_path, "task=restrictions", f"restrictions.scenes=[{scene}]",
-                   "restrictions.resolution=16", "restrictions.warmup_frames=1",
-                   "restrictions.frames=1")
+    out, text = bench(tmp_path, "task=restrictions", f"restrictions.scenes=[{scene}]",
+                      "restrictions.resolution=16", "restrictions.warmup_frames=1",
+                      "restrictions.frames=1")
     e = json.load(open(out / "restrictions.json"))[scene]
     assert set(e) >= {"on", "grid_off", "off", "speedup", "speedup_solve", "fluid_cells"}
     assert e["on"]["step_ms"] > 0 and e["fluid_cells"] <= e["grid_cells"]
+    assert f"target: restrictions_step_speedup_{scene} = " in text
 
 
 def test_free_surface_task_measures_waves_and_rest(tmp_path):
@@ -79,7 +91,8 @@ def test_free_surface_task_measures_waves_and_rest(tmp_path):
 
 def test_volume_task_compares_the_settings(tmp_path):
     out, text = bench(tmp_path, "task=volume",
-                      "volume.scenes=[{scene: dam_break, resolution: 16, frames: 5}]")
+                      "volume.scenes=[{scene: dam_break, resolution: 16, frames: 5}]",
+                      targets=False)  # its targets are the R = 64 dam break's
     r = json.load(open(out / "volume.json"))["scenes"]["dam_break_R16"]
     assert set(r) == {"uncorrected", "corrected"}
     assert len(r["corrected"]["volume_ratio"]) == 6 and r["corrected"]["front"][0] > 0

@@ -57,7 +57,8 @@ def test_every_setting_has_every_measure(pareto_run):
     assert pcg == sorted(pcg, reverse=True)  # tighter tolerance, smaller error
     jac = [float(r["residual"]) for r in rows if r["family"] == "jacobi"]
     assert jac[1] < jac[0]
-    assert "target: hybrid" in stdout and "target: guarded NN" in stdout
+    assert "target: hybrid_vs_warm_pcg_systems = " in stdout
+    assert "target: guarded_0.1_drift_over_pcg = " in stdout
 
 
 def test_outputs_plots_json_and_tensorboard(pareto_run):

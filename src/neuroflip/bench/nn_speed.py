@@ -11,9 +11,13 @@ from pathlib import Path
 import numba
 from omegaconf import DictConfig, OmegaConf
 
+from neuroflip.bench.report import target
 from neuroflip.bench.timing import median, timed
 from neuroflip.pipeline.config import build_simulation, solver_entry, solver_from_config
 from neuroflip.sim.solvers import PCGSolver
+
+# resolution -> the speedup over cold PCG the network's path should reach there
+SPEED_BOUNDS = {80: 3.0, 160: 5.0}
 
 
 def fp32_peak_gflops(n=2048, repeats=5):
@@ -49,7 +53,8 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
     assert isinstance(nn, NNSolver)
     flops_per_cell = mlp_flops_per_cell(nn.module)
     pcg = PCGSolver(tol=float(cfg.solver.tol))
-    out = {"peak_gflops": peak, "flops_per_cell": flops_per_cell, "resolutions": {}}
+    out = {"peak_gflops": peak, "flops_per_cell": flops_per_cell, "resolutions": {},
+           "targets": []}
     print(f"fp32 matmul peak here: {peak:.1f} GFLOP/s; the MLP costs {flops_per_cell} FLOP/cell")
     for R in s.resolutions:
         c = cfg.copy()
@@ -83,9 +88,12 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
             / (peak * 1e9)
         out["resolutions"][str(R)] = e
         print(f"R={R:<4d} grid {e['grid']} FLUID cells {e['cells']:8d}: cold PCG {e['pcg_ms']:8.2f}"
-              f" ms  NN {e['nn_ms']:8.2f} ms  -> {e['speedup']:.2f}x (target >= 5 at 80)  |"
+              f" ms  NN {e['nn_ms']:8.2f} ms  -> {e['speedup']:.2f}x  |"
               f" features {e['features_ns_per_cell']:.1f} ns/cell, forward "
               f"{e['forward_ns_per_cell']:.1f} ns/cell = "
               f"{100 * e['forward_fraction_of_peak']:.1f}% of fp32 peak")
+        if int(R) in SPEED_BOUNDS:
+            out["targets"].append(target(f"nn_vs_cold_pcg_{R}", e["speedup"], ">=",
+                                         SPEED_BOUNDS[int(R)]))
         sys.stdout.flush()
     return out

@@ -36,6 +36,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from neuroflip.bench.pareto_report import write_outputs
+from neuroflip.bench.report import target
 from neuroflip.pipeline.config import build_simulation, solver_conf, with_scene
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.simulation import RECORD_FIELDS
@@ -284,17 +285,17 @@ def check_targets(rows, guard_bound):
             "speedup_systems": warm["ms_systems"] / hy["ms_systems"],
             "speedup_loop": warm["ms_loop"] / hy["ms_loop"], "volume_curve_diff": curve}
         t = out["hybrid_vs_warm_pcg"]
-        print(f"target: hybrid (PCG to 1e-5 from the network) vs warm PCG to 1e-5: "
-              f"{t['speedup_systems']:.2f}x on identical systems, {t['speedup_loop']:.2f}x in "
-              f"the loop (>= 1.5); volume curves apart by at most {100 * curve:.2f}% (<= 0.5%)")
+        target("hybrid_vs_warm_pcg_systems", t["speedup_systems"], ">=", 1.5)
+        target("hybrid_vs_warm_pcg_loop", t["speedup_loop"], ">=", 1.5)
+        target("hybrid_volume_curve_vs_warm_pcg", curve, "<=", 0.005)
     if gd and cold:
         out["guarded_vs_pcg"] = {
             "drift_guarded": gd["volume_drift"], "drift_pcg": cold["volume_drift"],
             "speedup_loop": cold["ms_loop"] / gd["ms_loop"],
             "speedup_systems": cold["ms_systems"] / gd["ms_systems"]}
         t = out["guarded_vs_pcg"]
-        print(f"target: guarded NN (bound {guard_bound:g}) volume drift "
-              f"{100 * t['drift_guarded']:.2f}% vs cold PCG {100 * t['drift_pcg']:.2f}% "
-              f"(<= PCG + 2%); {t['speedup_loop']:.2f}x cold PCG's speed in the loop, "
-              f"{t['speedup_systems']:.2f}x on identical systems (>= 3)")
+        target(f"guarded_{guard_bound:g}_drift_over_pcg", t["drift_guarded"] - t["drift_pcg"],
+               "<=", 0.02)
+        target(f"guarded_{guard_bound:g}_vs_cold_pcg_loop", t["speedup_loop"], ">=", 3.0)
+        target(f"guarded_{guard_bound:g}_vs_cold_pcg_systems", t["speedup_systems"], ">=", 3.0)
     return out

@@ -12,16 +12,18 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from neuroflip.bench.report import target
 from neuroflip.bench.timing import measure_run
 from neuroflip.pipeline.config import with_scene
 
 MODES = {"on": (True, True), "grid_off": (False, True), "off": (False, False)}
+SPARSE = 0.3  # a scene whose FLUID cells fill less than this share of its grid is sparse
 
 
 def bench_restrictions(cfg: DictConfig, run_dir: Path) -> dict:
     r = cfg.restrictions
     threads = max(cfg.thread_counts)
-    out = {}
+    out, targets = {}, []
     for scene in r.scenes:
         c = with_scene(cfg, scene, "restrictions.scenes")
         m = {}
@@ -45,8 +47,10 @@ def bench_restrictions(cfg: DictConfig, run_dir: Path) -> dict:
         print(f"{scene:18s} R={r.resolution} grid {e['grid']} ({share:.1f}% FLUID): step "
               f"{e['on']['step_ms']:.1f} ms restricted, {e['grid_off']['step_ms']:.1f} ms "
               f"without the active region, {e['off']['step_ms']:.1f} ms without either -> "
-              f"{e['speedup']:.2f}x (target >= 3 on a sparse scene) | solve "
+              f"{e['speedup']:.2f}x | solve "
               f"{e['speedup_solve']:.2f}x, grid stages + solve {e['speedup_grid_stages']:.2f}x;"
               f" particle stages {e['on']['particle_stages_ms']:.1f} ms either way")
+        if e["fluid_cells"] < SPARSE * cells:
+            targets.append(target(f"restrictions_step_speedup_{scene}", e["speedup"], ">=", 3.0))
         sys.stdout.flush()
-    return out
+    return {**out, "targets": targets}
