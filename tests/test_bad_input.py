@@ -32,6 +32,8 @@ def run(tmp_path, app, *args):
      "solver.max_iters"),
     ("neuroflip-simulate", ["solver=nn", "solver.checkpoint=/no/such.ckpt"],
      "solver.checkpoint='/no/such.ckpt'"),
+    ("neuroflip-simulate", ["sim.free_surface=smooth"], "sim.free_surface='smooth'"),
+    ("neuroflip-simulate", ["sim.volume_stiffness=2"], "sim.volume_stiffness=2"),
     ("neuroflip-evaluate", ["solvers=[/no/such.ckpt]", "progress=false"],
      "solver.checkpoint='/no/such.ckpt'"),
     ("neuroflip-evaluate", ["solvers=[multigrid]"], "solvers='multigrid'"),
