@@ -52,6 +52,7 @@ nn:                  # options of network solvers here (see conf/solver/nn.yaml)
   device: cpu
   threads: null
   chunk: 16384
+  precision: fp32
 
 restrictions:        # neuroflip-bench task=restrictions: sim.active_region on against off
   scenes: [two_balls, flood_city, hydrostatic]

@@ -22,6 +22,7 @@ nn:                    # options of every network solver (see conf/solver/nn.yam
   device: cpu
   threads: null
   chunk: 16384
+  precision: fp32
 tensorboard: true
 threads: null
 progress: true

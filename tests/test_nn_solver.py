@@ -166,3 +166,23 @@ def test_solver_conf_composes_like_hydra(compose_sim_cfg, name):
 
     hydra = OmegaConf.to_container(compose_sim_cfg(f"solver={name}").solver, resolve=True)
     assert solver_conf(name) == hydra
+
+
+def test_bf16_forward_where_the_cpu_has_it(compose_sim_cfg):
+    """solver.precision=bf16 runs the linear layers in bf16 where the CPU has native bf16
+    (else it stays fp32, and says so); its pressure stays within 2% of fp32's."""
+    from neuroflip.learn.nn_solver import native_bf16
+
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"),
+                           capture=RECORD_FIELDS)
+    for _ in range(3):
+        sim.advance_frame()
+    s = sim.last_system.detached()
+    s.frame = 10 ** 6
+    p32 = NNSolver(precision="fp32").predict(s)
+    nn16 = NNSolver(precision="bf16")
+    assert nn16.precision == ("bf16" if native_bf16() else "fp32")
+    p16 = nn16.predict(s)
+    assert np.abs(p16 - p32).max() <= 0.02 * np.abs(p32).max()
+    with pytest.raises(ConfigError, match="solver.precision"):
+        NNSolver(precision="fp8")

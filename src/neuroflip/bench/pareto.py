@@ -89,7 +89,7 @@ def settings(cfg) -> list[Setting]:
 
     p = cfg.pareto
     nn = OmegaConf.to_container(cfg.nn, resolve=True)
-    nn_kw = {k: nn[k] for k in ("warmup_frames", "device", "threads", "chunk")}
+    nn_kw = {k: nn[k] for k in ("warmup_frames", "device", "threads", "chunk", "precision")}
     out = []
     for tol in p.pcg_tols:
         t = float(tol)

@@ -27,6 +27,17 @@ from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.solvers import PCGSolver, PressureSolver, SolveResult
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "nn_default.ckpt"
+PRECISIONS = ("fp32", "bf16")
+
+
+def native_bf16() -> bool:
+    """True where the CPU multiplies bf16 natively (AMX or AVX512-BF16, from the kernel's
+    CPU flags); elsewhere bf16 matmuls are emulated and slower than fp32."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
 class NNSolver(PressureSolver):
@@ -35,7 +46,7 @@ class NNSolver(PressureSolver):
 
     def __init__(self, checkpoint=None, warmup_frames=8, device="cpu", threads=None,
                  max_residual=10.0, fallback="error", pcg_tol=1e-5, features=None,
-                 warm_start=False, chunk=16384):
+                 warm_start=False, chunk=16384, precision="fp32"):
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError("solver.device", device, "cpu (no CUDA device is visible)")
@@ -59,6 +70,12 @@ class NNSolver(PressureSolver):
             ok = False
         if not ok:
             raise ConfigError("solver.max_residual", max_residual, "a number > 0")
+        if precision not in PRECISIONS:
+            raise ConfigError("solver.precision", precision, f"one of {list(PRECISIONS)}")
+        # bf16: the linear layers under autocast (normalisation and output stay fp32);
+        # only where the CPU has it natively, else fp32 (a CUDA device always has it)
+        self.bf16 = precision == "bf16" and (device.startswith("cuda") or native_bf16())
+        self.precision = "bf16" if self.bf16 else "fp32"
         self.net = self.module.net.to(device).eval()
         self.device = device
         self.checkpoint = str(path)
@@ -88,7 +105,8 @@ class NNSolver(PressureSolver):
         x = build_features(self.variant, cells, fields)
         t1 = time.perf_counter()
         xt = torch.from_numpy(x).to(self.device)
-        with torch.inference_mode():
+        with torch.inference_mode(), torch.autocast(self.device.split(":")[0],
+                                                    dtype=torch.bfloat16, enabled=self.bf16):
             # in blocks: the hidden activations of a block stay in cache (3-4x faster per
             # cell at 10^5 cells on this CPU than one pass over all of them)
             p = torch.cat([self.net(xt[i:i + self.chunk]) for i in range(0, len(xt), self.chunk)]
