@@ -220,3 +220,30 @@ def test_stored_ghost_fluid_target_meets_its_tolerance_from_the_file_alone(tmp_p
     assert float(rel[0]) < 1e-4
     c = subprocess.run([DATA, "check", str(out), "--no-progress"], capture_output=True, text=True)
     assert c.returncode == 0, c.stdout
+
+
+def test_an_index_made_before_the_new_sim_keys_still_resumes(tiny, tmp_path):
+    """An index written before sim.free_surface, volume_correction, volume_stiffness and
+    jitter existed was made with the values that reproduce that code: a rerun resumes it
+    (skipping every finished simulation) instead of asking for overwrite=true."""
+    import yaml
+
+    from neuroflip.io.dataset import index_config
+    from neuroflip.pipeline.generate import SIM_KEYS_ADDED
+
+    src_tmp, src = tiny
+    shutil.copytree(src_tmp, tmp_path / "old")
+    out = tmp_path / "old" / src.name
+    config = yaml.safe_load(index_config(out))
+    for key in SIM_KEYS_ADDED:
+        config["sim"].pop(key)
+    with h5py.File(out, "r+") as h:  # as the older code wrote it
+        h.attrs["config"] = yaml.safe_dump(config, sort_keys=True)
+    p = subprocess.run([GEN, "preset=tiny", f"output={out}", "progress=false",
+                        f"hydra.run.dir={tmp_path / 'again'}"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert json.load(open(tmp_path / "again" / "summary.json"))["simulations_skipped"] == 6
+    p = subprocess.run([GEN, "preset=tiny", f"output={out}", "progress=false",
+                        "sim.free_surface=ghost", f"hydra.run.dir={tmp_path / 'other'}"],
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and "sim.free_surface" in p.stderr

@@ -33,6 +33,11 @@ log = logging.getLogger("neuroflip.generate")
 
 SPLITS = ("train", "val", "test")
 
+# sim.* keys added after the first datasets were made, each with the value that does what
+# the code did before the key existed: an index written before then has these values
+SIM_KEYS_ADDED = {"free_surface": "cell", "volume_correction": False, "volume_stiffness": 0.5,
+                  "jitter": 1.0}
+
 
 def data_config(cfg) -> dict:
     """The keys that define a dataset's contents (compared when an index already exists)."""
@@ -133,6 +138,8 @@ def generate(cfg: DictConfig, run_dir: Path) -> dict:
     want_yaml = yaml.safe_dump(want, sort_keys=True)
     if index.exists():
         have = yaml.safe_load(index_config(index)) or {}
+        if isinstance(have.get("sim"), dict):  # an older index resumes where nothing changed
+            have["sim"] = {**SIM_KEYS_ADDED, **have["sim"]}
         diff = differing_keys(have, want)
         if diff and not cfg.overwrite:
             raise ConfigError("output", str(index), "a dataset made with the same config, or "
