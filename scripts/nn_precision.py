@@ -8,6 +8,7 @@ frames): the volume and mean |div| curves against each other.
 
 import numpy as np
 
+from neuroflip.bench.report import target
 from neuroflip.learn.nn_solver import NNSolver
 from neuroflip.pipeline.config import build_simulation, compose
 
@@ -49,12 +50,8 @@ def in_the_loop(frames=200):
               f"{np.mean([r['solve_ms'] for r in later]):.2f} ms/frame")
     v = {p: np.array([r["volume_ratio"] for r in rs]) for p, rs in rows.items()}
     d = {p: np.array([r["div_mean_abs"] for r in rs[8:]]) for p, rs in rows.items()}
-    vol = np.abs(v["bf16"] - v["fp32"]).max()
-    div = abs(d["bf16"].mean() / d["fp32"].mean() - 1)
-    print(f"target: bf16_volume_curve_vs_fp32 = {vol:.4g} (<= 0.01) "
-          f"{'met' if vol <= 0.01 else 'not met'}")
-    print(f"target: bf16_mean_div_vs_fp32 = {div:.4g} (<= 0.05) "
-          f"{'met' if div <= 0.05 else 'not met'}")
+    target("bf16_volume_curve_vs_fp32", np.abs(v["bf16"] - v["fp32"]).max(), "<=", 0.01)
+    target("bf16_mean_div_vs_fp32", abs(d["bf16"].mean() / d["fp32"].mean() - 1), "<=", 0.05)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
-import math
 
 import numpy as np
 import pytest
 
+from neuroflip.bench.free_surface import end_difference, linear_period, zero_crossings
 from neuroflip.pipeline.config import build_simulation
 from neuroflip.sim.grid import FLUID
 
@@ -32,13 +32,6 @@ def test_dam_break_keeps_volume(compose_sim_cfg):
     assert 0.97 <= min(ratios) and max(ratios) <= 1.03, (min(ratios), max(ratios))
 
 
-def _end_difference(sim, ncols=4):
-    """Column height at the left end minus at the right end (m), from the level set."""
-    frac = np.clip(0.5 - sim.phi, 0, 1)
-    col = frac.sum(axis=(1, 2)) / frac.shape[2] * sim.dx
-    return col[:ncols].mean() - col[-ncols:].mean()
-
-
 @pytest.mark.slow
 def test_sloshing_period_matches_linear_theory(compose_sim_cfg):
     """The first mode's period from the zero crossings of the end-to-end surface difference."""
@@ -48,15 +41,11 @@ def test_sloshing_period_matches_linear_theory(compose_sim_cfg):
     for _ in range(cfg.scene.frames):
         sim.advance_frame()
         t.append(sim.time)
-        h.append(_end_difference(sim))
-    t, h = np.array(t), np.array(h)
-    idx = np.nonzero(np.sign(h[:-1]) != np.sign(h[1:]))[0]
-    tc = t[idx] - h[idx] * (t[idx + 1] - t[idx]) / (h[idx + 1] - h[idx])
+        h.append(end_difference(sim))
+    tc = zero_crossings(t, h)
     assert len(tc) >= 5, tc  # at least two and a half periods survive the damping
     period = 2 * np.mean(np.diff(tc))  # crossings are half a period apart
-    L, depth = sim.extent[0], cfg.scene.liquid[0].depth
-    k = math.pi / L
-    theory = 2 * math.pi / math.sqrt(sim.params.gravity * k * math.tanh(k * depth))
+    theory = linear_period(sim.extent[0], cfg.scene.liquid[0].depth, sim.params.gravity)
     print(f"sloshing period {period:.4f} s, linear theory {theory:.4f} s, "
           f"error {100 * (period - theory) / theory:+.1f}%")
     assert abs(period - theory) / theory < 0.05, (period, theory)

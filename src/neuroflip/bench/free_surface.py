@@ -39,12 +39,18 @@ def linear_period(length, depth, g):
     return 2 * math.pi / math.sqrt(g * k * math.tanh(k * depth))
 
 
+def zero_crossings(t, h):
+    """The times where h(t) changes sign, interpolated linearly between samples."""
+    t, h = np.asarray(t), np.asarray(h)
+    idx = np.nonzero(np.sign(h[:-1]) != np.sign(h[1:]))[0]
+    return t[idx] - h[idx] * (t[idx + 1] - t[idx]) / (h[idx + 1] - h[idx])
+
+
 def wave_measures(t, h, periods):
     """Period (s) from the first 2 * periods zero crossings of h(t), and the amplitude ratio
     per period; NaN where the wave has fewer crossings (it died or crept)."""
     t, h = np.asarray(t), np.asarray(h)
-    idx = np.nonzero(np.sign(h[:-1]) != np.sign(h[1:]))[0]
-    tc = t[idx] - h[idx] * (t[idx + 1] - t[idx]) / (h[idx + 1] - h[idx])
+    tc = zero_crossings(t, h)
     out = {"crossings": len(tc), "period": float("nan"), "damping": float("nan")}
     n = 2 * periods
     if len(tc) >= n + 1:
@@ -120,8 +126,9 @@ def bench_free_surface(cfg: DictConfig, run_dir: Path) -> dict:
         e["small_wave"] = run_sloshing(c, fs.small_wave.resolution, fs.small_wave.amplitude,
                                        int(fs.small_wave.frames), int(fs.periods))
         out["conditions"][str(cond)] = e
+        small = f"R={fs.small_wave.resolution}, a={e['small_wave']['amplitude_cells']:.2f} cells"
         for key, m in [*((f"R={R}", e["sloshing"][str(R)]) for R in fs.resolutions),
-                       (f"R={fs.small_wave.resolution}, a={m_cells(e)} cells", e["small_wave"])]:
+                       (small, e["small_wave"])]:
             print(f"{cond:5s} sloshing {key:22s} period {m['period']:.4f} s (theory "
                   f"{m['theory']:.4f}, error {100 * m['period_error']:+.1f}%), amplitude ratio"
                   f" per period {m['damping']:.3f}, {m['crossings']} crossings")
@@ -144,10 +151,6 @@ def bench_free_surface(cfg: DictConfig, run_dir: Path) -> dict:
     out["targets"] = targets
     plot_waves(out, run_dir / "free_surface.png")
     return out
-
-
-def m_cells(e):
-    return f"{e['small_wave']['amplitude_cells']:.2f}"
 
 
 def plot_waves(out, path):

@@ -48,38 +48,40 @@ def pyamg_cg(A, b, tol, max_iters, x0=None):
     return x, max(len(residuals) - 1, 0)
 
 
-def _finish(system, x, iters, tol):
-    x = np.ascontiguousarray(x, dtype=np.float64)
-    if system.has_singular:  # the closed regions' nullspace: fix their mean to 0
-        project_out_mean(x, system.label, system.singular, system.counts)
-    res = system.relative_residual(x)
-    return x, iters, res, res <= tol * 1.0001
+class _MatrixPeer(PressureSolver):
+    """A peer behind the solver interface: assemble A = -L, call ``method`` (A, b, tol,
+    max_iters, x0) -> (x, iterations), and fix the closed regions' mean like our PCG."""
+
+    method = None
+    default_max_iters = 0
+
+    def __init__(self, tol=1e-5, max_iters=None, warm_start=False):
+        self.tol, self.warm_start = float(tol), bool(warm_start)
+        self.max_iters = int(self.default_max_iters if max_iters is None else max_iters)
+
+    def _solve(self, system, x0):
+        x, iters = self.method(csr_matrix(system), -system.d_hat, self.tol, self.max_iters, x0)
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if system.has_singular:  # the closed regions' nullspace: fix their mean to 0
+            project_out_mean(x, system.label, system.singular, system.counts)
+        res = system.relative_residual(x)
+        return x, iters, res, res <= self.tol * 1.0001
 
 
-class ScipyCGSolver(PressureSolver):
+class ScipyCGSolver(_MatrixPeer):
     """scipy.sparse.linalg.cg, unpreconditioned."""
 
     name = "scipy_cg"
-
-    def __init__(self, tol=1e-5, max_iters=20000, warm_start=False):
-        self.tol, self.max_iters, self.warm_start = float(tol), int(max_iters), bool(warm_start)
-
-    def _solve(self, system, x0):
-        x, iters = scipy_cg(csr_matrix(system), -system.d_hat, self.tol, self.max_iters, x0)
-        return _finish(system, x, iters, self.tol)
+    method = staticmethod(scipy_cg)
+    default_max_iters = 20000
 
 
-class PyAMGSolver(PressureSolver):
+class PyAMGSolver(_MatrixPeer):
     """pyamg smoothed aggregation as a CG preconditioner (setup + solve every step)."""
 
     name = "pyamg"
-
-    def __init__(self, tol=1e-5, max_iters=500, warm_start=False):
-        self.tol, self.max_iters, self.warm_start = float(tol), int(max_iters), bool(warm_start)
-
-    def _solve(self, system, x0):
-        x, iters = pyamg_cg(csr_matrix(system), -system.d_hat, self.tol, self.max_iters, x0)
-        return _finish(system, x, iters, self.tol)
+    method = staticmethod(pyamg_cg)
+    default_max_iters = 500
 
 
 def compare_peers(systems, tol, repeats):

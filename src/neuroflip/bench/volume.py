@@ -16,6 +16,11 @@ from neuroflip.bench.report import target
 from neuroflip.pipeline.config import build_simulation, with_scene
 
 
+def surge_front(sim):
+    """The 99.9th percentile of the particles' x (m): where the front is, splashes aside."""
+    return float(np.percentile(sim.pos[:, 0], 99.9)) if len(sim.pos) else 0.0
+
+
 def run_setting(cfg, scene, resolution, frames, sim_overrides):
     c = with_scene(cfg, scene, "volume.scenes")
     OmegaConf.update(c, "resolution", int(resolution))
@@ -23,13 +28,12 @@ def run_setting(cfg, scene, resolution, frames, sim_overrides):
     for k, v in sim_overrides.items():
         OmegaConf.update(c, f"sim.{k}", v)
     sim = build_simulation(c)
-    vol, ke, front, ms = [1.0], [sim.kinetic_energy()], [float(np.percentile(sim.pos[:, 0],
-                                                                            99.9))], []
+    vol, ke, front, ms = [1.0], [sim.kinetic_energy()], [surge_front(sim)], []
     for _ in range(frames):
         row = sim.advance_frame()
         vol.append(float(row["volume_ratio"]))
         ke.append(float(row["kinetic_energy"]))
-        front.append(float(np.percentile(sim.pos[:, 0], 99.9)) if len(sim.pos) else 0.0)
+        front.append(surge_front(sim))
         ms.append(float(row["step_ms"]))
     return {"volume_ratio": vol, "kinetic_energy": ke, "front": front,
             "volume_min": min(vol), "volume_max": max(vol), "volume_final": vol[-1],

@@ -1,7 +1,7 @@
 """Describe and verify frame-record datasets (``neuroflip-data info|check``).
 
 ``check_datasets`` recomputes every stored target's relative residual
-||div - L p|| / ||div|| from the stored flags and div (DESIGN.md's system) and
+||div - L p|| / ||div|| from the stored flags, div and diag (DESIGN.md's system) and
 reports the worst frame; unreadable files are reported, not fatal.
 """
 

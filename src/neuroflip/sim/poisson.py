@@ -160,7 +160,7 @@ def _volume_source(d_hat, cells, density, touches_air, stiffness):
 
 @njit(inline="always", cache=True)
 def laplacian_at(p, c, nbr, diag):
-    """(L p)_c = sum_{FLUID n} p_n - k_c p_c (AIR neighbours contribute p = 0)."""
+    """(L p)_c = sum_{FLUID n} p_n - diag_c p_c (AIR neighbours enter through diag_c)."""
     s = -diag[c] * p[c]
     for d in range(6):
         m = nbr[c, d]
@@ -292,7 +292,7 @@ class PoissonSystem:
     cells: np.ndarray  # (n, 3) int32, C order
     index: np.ndarray  # box-local int32, -1 where not FLUID
     nbr: np.ndarray  # (n, 6) int32, FLUID neighbour or -1
-    diag: np.ndarray  # (n,) float64: k_c
+    diag: np.ndarray  # (n,) float64: k_c plus the ghost-fluid terms
     d_hat: np.ndarray  # (n,) dt * div(u*) (minus the volume source), singular regions zero-mean
     label: np.ndarray  # (n,) region of each cell
     singular: np.ndarray  # (regions,) bool: region touches no AIR
