@@ -90,7 +90,14 @@ stress:              # neuroflip-bench task=stress: long runs and odd scenes (ne
   figures_dir: null  # e.g. docs/figures: copy stress.md and stress_tank.png there
 
 free_surface:        # neuroflip-bench task=free_surface: the free-surface conditions measured
-  conditions: [cell, ghost]
+  conditions:         # name: sim.* keys over the defaults, one change at a time; the last is the default system
+    before: {free_surface: cell, surface_fit: linear, surface_band: 0.0, jitter: 1.0, volume_correction: false}
+    ghost_linear: {free_surface: ghost, surface_fit: linear, surface_band: 0.0, jitter: 1.0, volume_correction: false}
+    ghost_splat: {free_surface: ghost, surface_band: 0.0, jitter: 1.0, volume_correction: false}
+    ghost_band: {free_surface: ghost, jitter: 1.0, volume_correction: false}
+    ghost_band_vc: {free_surface: ghost, jitter: 1.0}
+    cell: {free_surface: cell}
+    ghost: {free_surface: ghost}
   resolutions: [32, 48, 64]   # conf/scene/sloshing.yaml (a 0.03 m wave: 0.96-1.92 cells)
   frames: 240        # 4 s, three periods of 1.32 s
   periods: 2         # period and damping over the first two periods
@@ -102,5 +109,7 @@ volume:              # neuroflip-bench task=volume: the volume correction off an
     - {scene: dam_break, resolution: 64, frames: 200}
     - {scene: dam_obstacles, resolution: 48, frames: 200}
   settings:          # name: sim.* overrides
+    before: {free_surface: cell, surface_fit: linear, surface_band: 0.0, jitter: 1.0, volume_correction: false}
     uncorrected: {volume_correction: false}
+    corrected_k05: {volume_correction: true, volume_stiffness: 0.5}
     corrected: {volume_correction: true}

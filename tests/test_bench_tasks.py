@@ -76,7 +76,8 @@ def test_restrictions_task_measures_on_and_off(tmp_path, scene):
 
 
 def test_free_surface_task_measures_waves_and_rest(tmp_path):
-    out, text = bench(tmp_path, "task=free_surface", "free_surface.conditions=[cell,ghost]",
+    out, text = bench(tmp_path, "task=free_surface", "~free_surface.conditions",
+                      "+free_surface.conditions={cell:{free_surface:cell},ghost:{}}",
                       "free_surface.resolutions=[16]", "free_surface.frames=20",
                       "free_surface.small_wave.resolution=16", "free_surface.small_wave.frames=20",
                       "free_surface.rest_frames=3")
@@ -94,6 +95,6 @@ def test_volume_task_compares_the_settings(tmp_path):
                       "volume.scenes=[{scene: dam_break, resolution: 16, frames: 5}]",
                       targets=False)  # its targets are the R = 64 dam break's
     r = json.load(open(out / "volume.json"))["scenes"]["dam_break_R16"]
-    assert set(r) == {"uncorrected", "corrected"}
+    assert set(r) == {"before", "uncorrected", "corrected_k05", "corrected"}
     assert len(r["corrected"]["volume_ratio"]) == 6 and r["corrected"]["front"][0] > 0
     assert (out / "volume.png").is_file()

@@ -223,9 +223,10 @@ def test_stored_ghost_fluid_target_meets_its_tolerance_from_the_file_alone(tmp_p
 
 
 def test_an_index_made_before_the_new_sim_keys_still_resumes(tiny, tmp_path):
-    """An index written before sim.free_surface, volume_correction, volume_stiffness and
-    jitter existed was made with the values that reproduce that code: a rerun resumes it
-    (skipping every finished simulation) instead of asking for overwrite=true."""
+    """An index written before sim.free_surface, surface_fit, volume_correction,
+    volume_stiffness, jitter and surface_band existed was made with the values that
+    reproduce that code: a rerun with those values resumes it (skipping every finished
+    simulation); a rerun with today's defaults (another system) asks for overwrite=true."""
     import yaml
 
     from neuroflip.io.dataset import index_config
@@ -239,11 +240,11 @@ def test_an_index_made_before_the_new_sim_keys_still_resumes(tiny, tmp_path):
         config["sim"].pop(key)
     with h5py.File(out, "r+") as h:  # as the older code wrote it
         h.attrs["config"] = yaml.safe_dump(config, sort_keys=True)
-    p = subprocess.run([GEN, "preset=tiny", f"output={out}", "progress=false",
+    old_values = [f"sim.{k}={v}" for k, v in SIM_KEYS_ADDED.items()]
+    p = subprocess.run([GEN, "preset=tiny", f"output={out}", "progress=false", *old_values,
                         f"hydra.run.dir={tmp_path / 'again'}"], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     assert json.load(open(tmp_path / "again" / "summary.json"))["simulations_skipped"] == 6
     p = subprocess.run([GEN, "preset=tiny", f"output={out}", "progress=false",
-                        "sim.free_surface=ghost", f"hydra.run.dir={tmp_path / 'other'}"],
-                       capture_output=True, text=True)
+                        f"hydra.run.dir={tmp_path / 'other'}"], capture_output=True, text=True)
     assert p.returncode == 2 and "sim.free_surface" in p.stderr

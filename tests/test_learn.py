@@ -82,7 +82,8 @@ def test_beta2_relu_has_11257_parameters():
 def test_ld_of_pcg_target_is_at_tolerance_and_of_zero_is_mean_square_div(tiny):
     arrays, attrs = _frame(tiny, 3)
     s = frame_sample("beta2", arrays, attrs)
-    cells, nbr, diag, d = frame_system(arrays["flags"], arrays["div"], attrs["border"])
+    cells, nbr, diag, d = frame_system(arrays["flags"], arrays["div"], attrs["border"],
+                                       arrays.get("diag"))
     p = torch.from_numpy(arrays["p"][cells[:, 0], cells[:, 1], cells[:, 2]])
     nbr_t, diag_t, d_t = torch.from_numpy(nbr.astype(np.int64)), torch.from_numpy(diag), \
         torch.from_numpy(d)

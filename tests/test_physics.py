@@ -2,28 +2,23 @@
 import numpy as np
 import pytest
 
-from neuroflip.bench.free_surface import end_difference, linear_period, zero_crossings
+from neuroflip.bench.free_surface import (end_difference, linear_period, rest_measures,
+                                          zero_crossings)
 from neuroflip.pipeline.config import build_simulation
 from neuroflip.sim.grid import FLUID
 
 
-def test_hydrostatic_pressure_and_rest(compose_sim_cfg):
-    sim = build_simulation(compose_sim_cfg("scene=hydrostatic", "frames=60"))
+@pytest.mark.parametrize("condition", ["ghost", "cell"])
+def test_hydrostatic_pressure_and_rest(compose_sim_cfg, condition):
+    sim = build_simulation(compose_sim_cfg("scene=hydrostatic", "frames=60",
+                                           f"sim.free_surface={condition}"))
     for _ in range(60):
         sim.advance_frame()
-    s = sim.last_system
-    p = sim.p_prev * sim.params.rho * sim.dx ** 2 / s.dt ** 2  # p_hat -> Pa
-    fluid = sim.flags == FLUID
-    top = fluid.sum(axis=1)  # first AIR cell per column: p = 0 at its centre
-    j = np.arange(sim.grid.shape[1])[None, :, None]
-    h = (top[:, None, :] - j) * sim.dx  # depth below that centre
-    below = fluid & (j < top[:, None, :] - 1)  # below the top layer
-    assert below.sum() > 1000
-    rgh = sim.params.rho * sim.params.gravity * h[below]
-    assert np.max(np.abs(p[below] - rgh) / rgh) < 0.01
-    speed = np.sqrt((sim.vel ** 2).sum(axis=1)).max()
-    assert speed < 1e-3  # m/s after one second: at rest
-    assert abs(sim.metrics()["volume_ratio"] - 1) < 1e-3
+    r = rest_measures(sim)  # p against rho g h below the top layer, h from the condition's surface
+    assert r["cells"] > 1000
+    assert r["pressure_error_max"] < 0.01
+    assert r["speed_max"] < 1e-3  # m/s after one second: at rest
+    assert abs(r["volume_ratio"] - 1) < 1e-3
 
 
 def test_dam_break_keeps_volume(compose_sim_cfg):

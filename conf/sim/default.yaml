@@ -8,7 +8,9 @@ rho: 1000.0          # kg/m^3
 seed: 0              # particle jitter
 active_region: true  # grid kernels over the liquid's bounding box only (debug: false)
 fluid_only: true     # classical solvers over FLUID cells only (debug: false = every cell of the box)
-free_surface: cell   # cell: p = 0 at AIR cells' centres; ghost: p = 0 where phi crosses 0 (ghost fluid)
-volume_correction: false  # rest-density source in d_hat: overfull cells push apart, underfull interior ones pull together
-volume_stiffness: 0.5      # share of each cell's volume error (f - 1) corrected per step, in [0, 1]
-jitter: 1.0          # particle seeding: random offset within the sub-cell, 1 = anywhere .. 0 = at its centre
+free_surface: ghost  # ghost: p = 0 where phi crosses 0 (ghost fluid); cell: p = 0 at AIR cells' centres
+surface_fit: splat   # phi from the particles' volume fraction: splat = the splat's profile inverted (exact for a flat surface); linear = its secant
+volume_correction: true   # rest-density source in d_hat: overfull cells push apart, underfull interior ones pull together
+volume_stiffness: 1.0      # share of each cell's volume error (f - 1) corrected per step, in [0, 1]
+jitter: 0.05         # particle seeding: random offset within the sub-cell, 1 = anywhere .. 0 = at its centre
+surface_band: 2.0    # particle seeding: sub-cells within this many cells of the liquid surface sit at their centre (no jitter)

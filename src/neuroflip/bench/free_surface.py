@@ -87,12 +87,9 @@ def run_sloshing(cfg, resolution, amplitude, frames, periods):
     return m
 
 
-def run_rest(cfg, frames):
-    c = with_scene(cfg, "hydrostatic", "free_surface")
-    OmegaConf.update(c, "frames", int(frames))
-    sim = build_simulation(c)
-    for _ in range(frames):
-        sim.advance_frame()
+def rest_measures(sim) -> dict:
+    """The fastest particle, and the pressure against rho g h over the FLUID cells below the
+    top layer, h measured from the surface the condition uses."""
     s = sim.last_system
     p = sim.p_prev * sim.params.rho * sim.dx ** 2 / s.dt ** 2  # p_hat -> Pa
     phi, fluid = sim.phi, sim.flags == FLUID
@@ -108,19 +105,39 @@ def run_rest(cfg, frames):
     below = fluid & (np.arange(phi.shape[1])[None, :, None] < top[:, None, :] - 1)
     rgh = sim.params.rho * sim.params.gravity * h[below]
     err = np.abs(p[below] - rgh) / rgh
-    return {"frames": frames, "speed_max": float(np.sqrt((sim.vel ** 2).sum(1)).max()),
+    return {"frames": sim.frame, "speed_max": float(np.sqrt((sim.vel ** 2).sum(1)).max()),
+            "cells": int(below.sum()),
             "pressure_error_median": float(np.median(err)),
             "pressure_error_max": float(err.max()),
             "volume_ratio": float(sim.metrics()["volume_ratio"])}
 
 
+def run_rest(cfg, frames):
+    c = with_scene(cfg, "hydrostatic", "free_surface")
+    OmegaConf.update(c, "frames", int(frames))
+    sim = build_simulation(c)
+    for _ in range(frames):
+        sim.advance_frame()
+    return rest_measures(sim)
+
+
+def conditions(spec) -> dict:
+    """name -> sim.* keys; a bare list of names means sim.free_surface=name."""
+    if isinstance(spec, (str, int)) or not hasattr(spec, "items"):
+        return {str(c): {"free_surface": str(c)} for c in spec}
+    return {str(k): dict(OmegaConf.to_container(v, resolve=True)) if v is not None else {}
+            for k, v in spec.items()}
+
+
 def bench_free_surface(cfg: DictConfig, run_dir: Path) -> dict:
     fs = cfg.free_surface
     out = {"conditions": {}}
-    for cond in fs.conditions:
+    for cond, sim_keys in conditions(fs.conditions).items():
         c = cfg.copy()
-        OmegaConf.update(c, "sim.free_surface", str(cond))
-        e = {"sloshing": {}, "rest": run_rest(c, int(fs.rest_frames))}
+        for key, value in sim_keys.items():
+            OmegaConf.update(c, f"sim.{key}", value)
+        e = {"sim": sim_keys}
+        e.update(sloshing={}, rest=run_rest(c, int(fs.rest_frames)))
         for R in fs.resolutions:
             e["sloshing"][str(R)] = run_sloshing(c, R, None, int(fs.frames), int(fs.periods))
         e["small_wave"] = run_sloshing(c, fs.small_wave.resolution, fs.small_wave.amplitude,
@@ -129,11 +146,11 @@ def bench_free_surface(cfg: DictConfig, run_dir: Path) -> dict:
         small = f"R={fs.small_wave.resolution}, a={e['small_wave']['amplitude_cells']:.2f} cells"
         for key, m in [*((f"R={R}", e["sloshing"][str(R)]) for R in fs.resolutions),
                        (small, e["small_wave"])]:
-            print(f"{cond:5s} sloshing {key:22s} period {m['period']:.4f} s (theory "
+            print(f"{cond:12s} sloshing {key:22s} period {m['period']:.4f} s (theory "
                   f"{m['theory']:.4f}, error {100 * m['period_error']:+.1f}%), amplitude ratio"
                   f" per period {m['damping']:.3f}, {m['crossings']} crossings")
         r = e["rest"]
-        print(f"{cond:5s} rest: fastest particle {r['speed_max']:.2e} m/s after {r['frames']} "
+        print(f"{cond:12s} rest: fastest particle {r['speed_max']:.2e} m/s after {r['frames']} "
               f"frames; p vs rho g h: median {100 * r['pressure_error_median']:.2f}%, max "
               f"{100 * r['pressure_error_max']:.2f}%; volume ratio {r['volume_ratio']:.4f}")
         sys.stdout.flush()

@@ -72,12 +72,12 @@ def droplet_scene(resolution):
 
 
 CASES = [
-    # R = 24: at R = 40 PCG's tank drifts to a volume ratio of 1.105 in 3000 frames (the
-    # particles spread) unless sim.volume_correction is on; the sizes grow with that default
+    # R = 40, 3000 frames: before the volume correction became the default, PCG's tank
+    # drifted to a volume ratio of 1.105 here (the particles spread)
     Case("tank_pcg", "reciprocating tank, 3000 frames, PCG", "reciprocating_tank", "pcg",
-         24, 3000),
+         40, 3000),
     Case("tank_guarded_nn", "reciprocating tank, 3000 frames, guarded NN",
-         "reciprocating_tank", "nn_guarded", 24, 3000),
+         "reciprocating_tank", "nn_guarded", 40, 3000),
     Case("tank_raw_nn", "reciprocating tank, raw NN (no guard), for comparison",
          "reciprocating_tank", "nn", 24, 600, required=False),
     # at 10 frames/s the CFL bound, not the frame rate, sets every substep
@@ -105,7 +105,7 @@ CASES = [
                                           _box([0.3, 0.6, 0.3], [0.7, 1, 0.7])]),
          "pcg", 24, 90, volume=(0.85, 1.15)),
     Case("random_families", "100 randomized training-family scenes (50 per family)",
-         "families", "pcg", 16, 12, volume=(0.8, 1.2)),
+         "families", "pcg", 32, 120, volume=(0.8, 1.2)),
     Case("nn_out_of_range", "resting tank, p_hat far beyond the training range, guarded NN",
          "hydrostatic", "nn_guarded", 24, 60, volume=(0.97, 1.03), min_corrections=1),
     Case("nn_out_of_range_raw", "the same tank with the raw NN, for comparison",

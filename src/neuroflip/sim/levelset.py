@@ -1,12 +1,19 @@
 """The liquid level set, rebuilt from the particles every step, in a narrow band.
 
-The particles' cell-centred volume fraction f (from the P2G splat; 1 in a full
-cell) crosses 1/2 where the surface is: for a flat surface between cell centres
-f falls from 7/8 to 1/8, so (1/2 - f) / (3/4) is the signed distance in cells
-there. Cells next to that crossing keep this value; every other cell of the
-active box gets its distance by fast sweeping (Zhao 2005) out to ``band`` cells,
-beyond which |phi| is clamped. The volume from this level set therefore equals
-the particles' own volume, which keeps volume_ratio honest.
+The particles' cell-centred volume fraction f (from the P2G splat; 1 in a full cell) is
+the trilinear hat integrated against the liquid: for a flat surface at signed distance d
+(cells, |d| <= 1) above a cell centre, f = 1 - (1 - d)^2 / 2 for d >= 0 and (1 + d)^2 / 2
+for d <= 0. The level set inverts that profile (``fit="splat"``): phi = -d, exact to the
+sub-cell position for a flat surface, which the ghost-fluid condition needs (it places
+p = 0 where phi crosses zero). ``fit="linear"`` is the secant (1/2 - f) / (3/4) through
+f = 7/8 and 1/8, which is exact only when the surface lies on a face or a cell centre:
+it flattens sub-cell displacements (slope 0.73 at a face), which made a half-cell
+standing wave 6% slow with the ghost-fluid condition.
+
+Cells next to the crossing keep this value; every other cell of the active box gets its
+distance by fast sweeping (Zhao 2005) out to ``band`` cells, beyond which |phi| is
+clamped. volume_fraction(phi) summed over a column gives the column's liquid height for
+a flat surface, so the volume from this level set is the particles' own volume.
 
 phi_hat is in cells (phi / dx), negative inside the liquid.
 """
@@ -126,9 +133,20 @@ def signed_distance(indicator, lo, hi, band):
     return phi
 
 
-def liquid_level_set(density, lo, hi, band):
+SURFACE_FITS = ("splat", "linear")
+
+
+def surface_indicator(density, fit="splat"):
+    """phi_hat near the surface (cells, positive outside) from the volume fraction f."""
+    if fit == "linear":
+        return (0.5 - density) / 0.75
+    f = np.clip(density, 0.0, 1.0)
+    return np.where(f >= 0.5, np.sqrt(2.0 * (1.0 - f)) - 1.0, 1.0 - np.sqrt(2.0 * f))
+
+
+def liquid_level_set(density, lo, hi, band, fit="splat"):
     """phi_hat (cells, negative inside) from the particles' volume fraction."""
-    return signed_distance((0.5 - density) / 0.75, lo, hi, band)
+    return signed_distance(surface_indicator(density, fit), lo, hi, band)
 
 
 def solid_distance(solid, band):

@@ -7,11 +7,19 @@ from numba import njit, prange
 from neuroflip.sim.interp import gradient, sample, sample_velocity
 
 
-def seed_particles(liquid_mask_fn, solid, dx, rng, jitter=1.0):
+def seed_particles(liquid_mask_fn, solid, dx, rng, jitter=1.0, surface_band=0.0):
     """Seed 2x2x2 jittered particles per cell: one per sub-cell, kept where the sub-cell
     point lies inside the liquid (``liquid_mask_fn(points) -> bool``) and outside solids.
     ``jitter`` is the width of the uniform random offset around the sub-cell's centre, as
     a share of the sub-cell (1: anywhere in it; 0: a regular lattice).
+
+    ``surface_band`` (cells): sub-cells whose centre lies within this distance of the
+    liquid's outside (the nearest sub-cell centre outside every liquid shape; the domain's
+    walls and obstacles do not count) take their centre, unjittered. The level set reads
+    the surface from the particles' volume fraction, which random offsets roughen by about
+    a tenth of a cell; a band of two cells or more makes the surface cells' fraction (and
+    so phi there) exactly the scene's for a flat surface, so a tank seeded at rest is at
+    rest for the ghost-fluid condition, while the bulk stays jittered.
 
     Returns (positions (n, 3) in metres, number of points dropped inside obstacles).
     """
@@ -21,6 +29,13 @@ def seed_particles(liquid_mask_fn, solid, dx, rng, jitter=1.0):
     off = rng.random(sub.shape)
     if jitter != 1.0:  # (the same draws, so jitter 1 keeps every earlier scene bit for bit)
         off = 0.5 + jitter * (off - 0.5)
+    if surface_band > 0 and jitter > 0:
+        from scipy.ndimage import distance_transform_edt
+
+        centre_in = liquid_mask_fn((sub + 0.5) * (0.5 * dx))
+        dist = distance_transform_edt(centre_in.reshape(2 * nx, 2 * ny, 2 * nz)) * 0.5
+        near = centre_in & (dist.ravel() <= surface_band)
+        off[near] = 0.5
     pts = (sub + off) * (0.5 * dx)
     inside = liquid_mask_fn(pts)
     pts = pts[inside]

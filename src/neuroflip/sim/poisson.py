@@ -40,6 +40,7 @@ _DK = np.array([0, 0, 0, 0, -1, 1])
 # error. Bridson's book clamps at the same order.
 THETA_MIN = 0.01
 NO_PHI = np.zeros((0, 0, 0))  # "no level set": the cell-centred condition
+NO_SOURCE = np.zeros(0)  # "no volume source": the correction is off
 
 
 @njit(inline="always", cache=True)
@@ -148,14 +149,14 @@ def _divergence(u, v, w, cells, scale, out):
 
 
 @njit(parallel=True, cache=True)
-def _volume_source(d_hat, cells, density, touches_air, stiffness):
-    """d_hat -= stiffness * (f - 1), f the particles' volume fraction: overfull cells
-    (f > 1) then expand and, inside the liquid, underfull ones contract. Cells at the
-    surface are underfull by nature (partly filled): only their excess counts."""
+def _volume_source(source, cells, density, touches_air, stiffness):
+    """source = stiffness * (f - 1), f the particles' volume fraction (d_hat -= source):
+    overfull cells (f > 1) then expand and, inside the liquid, underfull ones contract.
+    Cells at the surface are underfull by nature (partly filled): only their excess
+    counts."""
     for c in prange(cells.shape[0]):
         e = density[cells[c, 0], cells[c, 1], cells[c, 2]] - 1.0
-        if e > 0.0 or not touches_air[c]:
-            d_hat[c] -= stiffness * e
+        source[c] = stiffness * e if (e > 0.0 or not touches_air[c]) else 0.0
 
 
 @njit(inline="always", cache=True)
@@ -306,6 +307,9 @@ class PoissonSystem:
     # the same); empty for the cell-centred condition
     ghost_phi: np.ndarray = field(default_factory=lambda: NO_PHI)
     theta_min: float = THETA_MIN
+    # the volume correction's share of d_hat (d_hat = dt div u* - source): an exact
+    # projection leaves dt div u = source (divergence_error); empty when it is off
+    source: np.ndarray = field(default_factory=lambda: NO_SOURCE)
 
     @property
     def n(self) -> int:
@@ -401,12 +405,18 @@ def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho, phi=None,
     counts = np.bincount(label, minlength=singular.shape[0]).astype(np.float64)
     d_hat = np.empty(n)
     _divergence(u, v, w, cells, dt / dx, d_hat)
+    source = NO_SOURCE
     if density is not None and stiffness > 0:
-        _volume_source(d_hat, cells, density, touches_air, float(stiffness))
+        source = np.empty(n)
+        _volume_source(source, cells, density, touches_air, float(stiffness))
+        d_hat -= source
     if singular.any():
         project_out_mean(d_hat, label, singular, counts)
+        if source.shape[0]:  # what the projection then asks of the divergence
+            project_out_mean(source, label, singular, counts)
     return PoissonSystem(flags, lo, hi, cells, index, nbr, diag, d_hat, label, singular,
-                         counts, dt, dx, rho, ghost_phi=ghost_phi, theta_min=float(theta_min))
+                         counts, dt, dx, rho, ghost_phi=ghost_phi, theta_min=float(theta_min),
+                         source=source)
 
 
 def embed_in_box(s: PoissonSystem):
@@ -487,5 +497,14 @@ def divergence(system: PoissonSystem, u, v, w) -> np.ndarray:
     return out
 
 
+def divergence_error(system: PoissonSystem, u, v, w) -> np.ndarray:
+    """div u minus the divergence the projection was asked for (1/s): div u itself
+    without the volume correction; with it, its source's share taken out."""
+    d = divergence(system, u, v, w)
+    if system.source.shape[0]:
+        d -= system.source / system.dt
+    return d
+
+
 __all__ = ["AIR", "FLUID", "SOLID", "PoissonSystem", "assemble", "apply_pressure_gradient",
-           "divergence", "apply_laplacian", "project_out_mean"]
+           "divergence", "divergence_error", "apply_laplacian", "project_out_mean"]

@@ -9,6 +9,7 @@ import numpy as np
 
 from neuroflip.sim.errors import ConfigError
 from neuroflip.sim.grid import SIDES, Grid
+from neuroflip.sim.levelset import SURFACE_FITS
 from neuroflip.sim.shapes import LIQUID_SHAPES, OBSTACLE_SHAPES, inside, parse_shape, voxelise
 
 
@@ -122,10 +123,12 @@ class SimParams:
     seed: int = 0
     active_region: bool = True
     fluid_only: bool = True
-    free_surface: str = "cell"  # cell | ghost (see sim/poisson.py)
-    volume_correction: bool = False  # the rest-density source in d_hat (sim/poisson.py)
-    volume_stiffness: float = 0.5  # the share of a cell's volume error corrected per step
-    jitter: float = 1.0  # seeding: particles anywhere in their sub-cell (1) .. at its centre (0)
+    free_surface: str = "ghost"  # ghost | cell (see sim/poisson.py)
+    surface_fit: str = "splat"  # splat | linear: phi from f (see sim/levelset.py)
+    volume_correction: bool = True  # the rest-density source in d_hat (sim/poisson.py)
+    volume_stiffness: float = 1.0  # the share of a cell's volume error corrected per step
+    jitter: float = 0.05  # seeding: particles anywhere in their sub-cell (1) .. at its centre (0)
+    surface_band: float = 2.0  # seeding: cells below the surface seeded unjittered
 
     @classmethod
     def from_dict(cls, d, prefix="sim"):
@@ -137,8 +140,10 @@ class SimParams:
                   ("rho", p.rho > 0, "a number > 0 (kg/m^3)"),
                   ("free_surface", p.free_surface in FREE_SURFACES,
                    f"one of {list(FREE_SURFACES)}"),
+                  ("surface_fit", p.surface_fit in SURFACE_FITS, f"one of {list(SURFACE_FITS)}"),
                   ("volume_stiffness", 0 <= p.volume_stiffness <= 1, "a number in [0, 1]"),
-                  ("jitter", 0 <= p.jitter <= 1, "a number in [0, 1]")]
+                  ("jitter", 0 <= p.jitter <= 1, "a number in [0, 1]"),
+                  ("surface_band", p.surface_band >= 0, "a number >= 0 (cells)")]
         for key, ok, what in checks:
             if not ok:
                 raise ConfigError(f"{prefix}.{key}", getattr(p, key), what)
@@ -161,8 +166,9 @@ class InitialState:
 
 
 def build_initial_state(spec: SceneSpec, seed: int = 0, mesh_loader=None, array_loader=None,
-                        jitter: float = 1.0):
-    """Voxelise the obstacles and seed the liquid; a pure function of (spec, seed, jitter)."""
+                        jitter: float = 1.0, surface_band: float = 0.0):
+    """Voxelise the obstacles and seed the liquid; a pure function of (spec, seed, jitter,
+    surface_band)."""
     grid = Grid(tuple(spec.size), spec.resolution, tuple(spec.open_sides))
     extent = grid.extent
     loaders = {"mesh": mesh_loader or _no_loader, "array": array_loader or _no_loader}
@@ -183,7 +189,7 @@ def build_initial_state(spec: SceneSpec, seed: int = 0, mesh_loader=None, array_
     from neuroflip.sim.particles import seed_particles
 
     rng = np.random.default_rng(seed)
-    pos, dropped = seed_particles(in_liquid, solid, grid.dx, rng, jitter)
+    pos, dropped = seed_particles(in_liquid, solid, grid.dx, rng, jitter, surface_band)
     vel = np.zeros_like(pos)
     for sh in liquid:  # initial velocities, last shape wins where shapes overlap
         if "velocity" in sh:

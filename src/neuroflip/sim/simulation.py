@@ -42,7 +42,8 @@ class Simulation:
     def __init__(self, spec: SceneSpec, params: SimParams, solver: PressureSolver,
                  mesh_loader=None, array_loader=None, capture=frozenset()):
         self.spec, self.params, self.solver = spec, params, solver
-        init = build_initial_state(spec, params.seed, mesh_loader, array_loader, params.jitter)
+        init = build_initial_state(spec, params.seed, mesh_loader, array_loader, params.jitter,
+                                   params.surface_band)
         self.init = init
         self.grid = g = init.grid
         self.dx = g.dx
@@ -115,7 +116,8 @@ class Simulation:
         boundary.mark_fluid(self.flags, self.count, self.lo, self.hi)
 
     def _build_level_set(self):
-        self.phi = levelset.liquid_level_set(self.density, self.lo, self.hi, self.params.band)
+        self.phi = levelset.liquid_level_set(self.density, self.lo, self.hi, self.params.band,
+                                             self.params.surface_fit)
         if self.params.free_surface == "ghost":
             boundary.unmark_outside(self.flags, self.phi, self.lo, self.hi)
 
@@ -313,7 +315,7 @@ class Simulation:
     def divergence_after_projection(self):
         if self.last_system is None or self.last_system.n == 0:
             return 0.0, 0.0
-        d = np.abs(poisson.divergence(self.last_system, *self.u))
+        d = np.abs(poisson.divergence_error(self.last_system, *self.u))
         return float(d.mean()), float(d.max())
 
     def metrics(self):
