@@ -91,11 +91,12 @@ stress:              # neuroflip-bench task=stress: long runs and odd scenes (ne
 
 free_surface:        # neuroflip-bench task=free_surface: the free-surface conditions measured
   conditions:         # name: sim.* keys over the defaults, one change at a time; the last is the default system
-    before: {free_surface: cell, surface_fit: linear, surface_band: 0.0, jitter: 1.0, volume_correction: false}
-    ghost_linear: {free_surface: ghost, surface_fit: linear, surface_band: 0.0, jitter: 1.0, volume_correction: false}
-    ghost_splat: {free_surface: ghost, surface_band: 0.0, jitter: 1.0, volume_correction: false}
-    ghost_band: {free_surface: ghost, jitter: 1.0, volume_correction: false}
-    ghost_band_vc: {free_surface: ghost, jitter: 1.0}
+    before: {free_surface: cell, surface_fit: linear, surface_band: 0.0, thin_sheets: false, jitter: 1.0, volume_correction: false}
+    ghost_linear: {free_surface: ghost, surface_fit: linear, surface_band: 0.0, thin_sheets: false, jitter: 1.0, volume_correction: false}
+    ghost_splat: {free_surface: ghost, surface_band: 0.0, thin_sheets: false, jitter: 1.0, volume_correction: false}
+    ghost_band: {free_surface: ghost, thin_sheets: false, jitter: 1.0, volume_correction: false}
+    ghost_band_vc: {free_surface: ghost, thin_sheets: false, jitter: 1.0}
+    ghost_vc_j005: {free_surface: ghost, thin_sheets: false}
     cell: {free_surface: cell}
     ghost: {free_surface: ghost}
   resolutions: [32, 48, 64]   # conf/scene/sloshing.yaml (a 0.03 m wave: 0.96-1.92 cells)
@@ -109,7 +110,8 @@ volume:              # neuroflip-bench task=volume: the volume correction off an
     - {scene: dam_break, resolution: 64, frames: 200}
     - {scene: dam_obstacles, resolution: 48, frames: 200}
   settings:          # name: sim.* overrides
-    before: {free_surface: cell, surface_fit: linear, surface_band: 0.0, jitter: 1.0, volume_correction: false}
-    uncorrected: {volume_correction: false}
+    before: {free_surface: cell, surface_fit: linear, surface_band: 0.0, thin_sheets: false, jitter: 1.0, volume_correction: false}
+    uncorrected: {volume_correction: false}                # today's seeding (jitter 0.05) without the correction
+    uncorrected_jitter1: {volume_correction: false, jitter: 1.0}   # the correction off, seeding jittered as before
     corrected_k05: {volume_correction: true, volume_stiffness: 0.5}
     corrected: {volume_correction: true}

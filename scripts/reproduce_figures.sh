@@ -2,19 +2,26 @@
 # From nothing to every figure and Table 1:  bash scripts/reproduce_figures.sh [small|paper]
 # data -> five networks -> in-the-loop evaluations -> docs/figures/. Steps already done
 # (datasets, trained runs) are skipped, so an interrupted run resumes.
+# Another simulator system, end to end (its own data, networks, runs and figures):
+#   TAG=_vc_off SIM="sim.volume_correction=false sim.jitter=1.0" FIGS=docs/figures/vc_off \
+#     bash scripts/reproduce_figures.sh small
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PRESET=${1:-small}
 EPOCHS=${EPOCHS:-8}
-OUT=outputs/reproduce/$PRESET
+TAG=${TAG:-}
+SIM=${SIM:-}   # sim.* overrides for every simulation (data, evaluations, Table 1)
+FIGS=${FIGS:-docs/figures}
+OUT=outputs/reproduce/$PRESET$TAG
 BIN=.venv/bin
 R=$($BIN/python -c "import yaml;print(yaml.safe_load(open('conf/preset/$PRESET.yaml'))['resolution'])")
 T0=$(date +%s)
 step() { echo "[$(( $(date +%s) - T0 ))s] $*"; }
 
 step "data: preset=$PRESET"
-$BIN/neuroflip-generate preset=$PRESET progress=false hydra.run.dir=$OUT/generate
-DATA="data.path=data/${PRESET}_shard*.h5"
+$BIN/neuroflip-generate preset=$PRESET progress=false hydra.run.dir=$OUT/generate \
+  "output=data/${PRESET}${TAG}_shard0.h5" $SIM
+DATA="data.path=data/${PRESET}${TAG}_shard*.h5"
 
 train() {  # name, overrides...
   local name=$1; shift
@@ -35,7 +42,7 @@ ck() { echo "$OUT/train/$1/checkpoints/last.ckpt"; }
 evaluate() {  # name, overrides...
   local name=$1; shift
   step "evaluate $name: $*"
-  $BIN/neuroflip-evaluate progress=false hydra.run.dir=$OUT/eval/$name "$@" > $OUT/eval_$name.log 2>&1
+  $BIN/neuroflip-evaluate progress=false hydra.run.dir=$OUT/eval/$name $SIM "$@" > $OUT/eval_$name.log 2>&1
 }
 evaluate fig5 scene=ball_hits_surface resolution=$R frames=80 'render_frames=[20,40,60,80]' \
   "solvers=[pcg,Lp_plus_Ld:$(ck beta2_w1_relu),Lp_only:$(ck beta2_w0_relu)]"
@@ -57,10 +64,11 @@ for k in 1 2 3; do
   fi
 done
 step "table 1"
-$BIN/neuroflip-bench task=table1 "nn.warmup_frames=8" hydra.run.dir=$OUT/table1 > $OUT/table1.log 2>&1
+$BIN/neuroflip-bench task=table1 "nn.warmup_frames=8" hydra.run.dir=$OUT/table1 $SIM > $OUT/table1.log 2>&1
 step "NN against cold PCG"
 $BIN/neuroflip-bench task=nn_speed "nn_speed.network=$(ck beta2_w1_relu)" \
-  hydra.run.dir=$OUT/nn_speed > $OUT/nn_speed.log 2>&1
+  hydra.run.dir=$OUT/nn_speed $SIM > $OUT/nn_speed.log 2>&1
 step "figures -> docs/figures"
-$BIN/python scripts/make_figures.py $OUT docs/figures
+mkdir -p $FIGS
+$BIN/python scripts/make_figures.py $OUT $FIGS
 step "done"

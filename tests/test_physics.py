@@ -44,3 +44,18 @@ def test_sloshing_period_matches_linear_theory(compose_sim_cfg):
     print(f"sloshing period {period:.4f} s, linear theory {theory:.4f} s, "
           f"error {100 * (period - theory) / theory:+.1f}%")
     assert abs(period - theory) / theory < 0.05, (period, theory)
+
+
+def test_divergence_metric_is_the_projections_error(compose_sim_cfg):
+    """With the volume correction on, dt div u = k (f - 1) after an exact projection: the
+    div_* metrics take that target out, so PCG's stay at its tolerance while |div u|
+    itself does not."""
+    from neuroflip.sim import poisson
+
+    sim = build_simulation(compose_sim_cfg("scene=dam_break", "resolution=24", "frames=10"))
+    assert sim.params.volume_correction
+    for _ in range(10):
+        row = sim.advance_frame()
+    raw = np.abs(poisson.divergence(sim.last_system, *sim.u)).mean()
+    assert sim.last_system.source.shape[0] == sim.last_system.n
+    assert row["div_mean_abs"] < 1e-3 < raw

@@ -9,6 +9,7 @@ seed: 0              # particle jitter
 active_region: true  # grid kernels over the liquid's bounding box only (debug: false)
 fluid_only: true     # classical solvers over FLUID cells only (debug: false = every cell of the box)
 free_surface: ghost  # ghost: p = 0 where phi crosses 0 (ghost fluid); cell: p = 0 at AIR cells' centres
+thin_sheets: true    # cells with 0 < f < 1/2 keep their own distance where no cell beside them is inside (sheets thinner than half a cell count)
 surface_fit: splat   # phi from the particles' volume fraction: splat = the splat's profile inverted (exact for a flat surface); linear = its secant
 volume_correction: true   # rest-density source in d_hat: overfull cells push apart, underfull interior ones pull together
 volume_stiffness: 1.0      # share of each cell's volume error (f - 1) corrected per step, in [0, 1]

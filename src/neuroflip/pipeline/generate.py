@@ -36,7 +36,8 @@ SPLITS = ("train", "val", "test")
 # sim.* keys added after the first datasets were made, each with the value that does what
 # the code did before the key existed: an index written before then has these values
 SIM_KEYS_ADDED = {"free_surface": "cell", "volume_correction": False, "volume_stiffness": 0.5,
-                  "jitter": 1.0, "surface_fit": "linear", "surface_band": 0.0}
+                  "jitter": 1.0, "surface_fit": "linear", "surface_band": 0.0,
+                  "thin_sheets": False}
 
 
 def data_config(cfg) -> dict:

@@ -80,9 +80,11 @@ def fast_sweep(dist, frozen, lo, hi, band):
 
 
 @njit(parallel=True, cache=True)
-def _seed_from_indicator(ind, lo, hi, band, dist, frozen, sign):
+def _seed_from_indicator(ind, lo, hi, band, dist, frozen, sign, keep_outside):
     """Cells beside a sign change of ``ind`` (positive outside, in cells) keep it as
-    their distance; others start at ``band``."""
+    their distance; with ``keep_outside``, so do outside cells closer than one cell to the
+    surface by their own value (a sheet too thin to put any cell inside); others start
+    at ``band``."""
     nx, ny, nz = ind.shape
     for i in prange(lo[0], hi[0]):
         for j in range(lo[1], hi[1]):
@@ -109,7 +111,7 @@ def _seed_from_indicator(ind, lo, hi, band, dist, frozen, sign):
                     if (ind[a, b, c] > 0.0) != (s > 0.0):
                         near = True
                         break
-                if near:
+                if near or (keep_outside and 0.0 < s < 1.0):
                     dist[i, j, k] = min(abs(s), 1.0)
                     frozen[i, j, k] = 1
                 else:
@@ -117,7 +119,7 @@ def _seed_from_indicator(ind, lo, hi, band, dist, frozen, sign):
                     frozen[i, j, k] = 0
 
 
-def signed_distance(indicator, lo, hi, band):
+def signed_distance(indicator, lo, hi, band, keep_outside=False):
     """Signed distance (cells) over the box [lo, hi) from an indicator that is positive
     outside and about the distance in cells near its zero crossing; band elsewhere."""
     phi = np.full(indicator.shape, float(band))
@@ -126,7 +128,7 @@ def signed_distance(indicator, lo, hi, band):
     dist = np.empty(indicator.shape)
     frozen = np.zeros(indicator.shape, np.uint8)
     sign = np.ones(indicator.shape, np.int8)
-    _seed_from_indicator(indicator, lo, hi, float(band), dist, frozen, sign)
+    _seed_from_indicator(indicator, lo, hi, float(band), dist, frozen, sign, keep_outside)
     fast_sweep(dist, frozen, lo, hi, float(band))
     sl = tuple(slice(a, b) for a, b in zip(lo, hi))
     phi[sl] = sign[sl] * dist[sl]
@@ -144,9 +146,11 @@ def surface_indicator(density, fit="splat"):
     return np.where(f >= 0.5, np.sqrt(2.0 * (1.0 - f)) - 1.0, 1.0 - np.sqrt(2.0 * f))
 
 
-def liquid_level_set(density, lo, hi, band, fit="splat"):
-    """phi_hat (cells, negative inside) from the particles' volume fraction."""
-    return signed_distance(surface_indicator(density, fit), lo, hi, band)
+def liquid_level_set(density, lo, hi, band, fit="splat", thin=False):
+    """phi_hat (cells, negative inside) from the particles' volume fraction. ``thin``:
+    cells with 0 < f < 1/2 keep their own distance even where no cell beside them is
+    inside (a sheet or layer thinner than half a cell), so their volume counts."""
+    return signed_distance(surface_indicator(density, fit), lo, hi, band, thin)
 
 
 def solid_distance(solid, band):

@@ -125,6 +125,7 @@ class SimParams:
     fluid_only: bool = True
     free_surface: str = "ghost"  # ghost | cell (see sim/poisson.py)
     surface_fit: str = "splat"  # splat | linear: phi from f (see sim/levelset.py)
+    thin_sheets: bool = True  # cells with 0 < f < 1/2 keep their distance (sim/levelset.py)
     volume_correction: bool = True  # the rest-density source in d_hat (sim/poisson.py)
     volume_stiffness: float = 1.0  # the share of a cell's volume error corrected per step
     jitter: float = 0.05  # seeding: particles anywhere in their sub-cell (1) .. at its centre (0)

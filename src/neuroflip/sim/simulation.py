@@ -117,7 +117,7 @@ class Simulation:
 
     def _build_level_set(self):
         self.phi = levelset.liquid_level_set(self.density, self.lo, self.hi, self.params.band,
-                                             self.params.surface_fit)
+                                             self.params.surface_fit, self.params.thin_sheets)
         if self.params.free_surface == "ghost":
             boundary.unmark_outside(self.flags, self.phi, self.lo, self.hi)
 
