@@ -69,3 +69,16 @@ def test_unknown_choice_lists_the_valid_ones(tmp_path, app, override, group, val
     p, _ = run(tmp_path, app, override)
     assert p.returncode != 0
     assert f"Available options in '{group}'" in p.stderr and valid in p.stderr
+
+
+def test_correction_off_with_regular_seeding_warns():
+    import warnings
+
+    from neuroflip.sim.scene import SimParams
+
+    with pytest.warns(UserWarning, match="jitter=1 with the correction off"):
+        SimParams.from_dict({"volume_correction": False})  # default jitter 0.05
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        SimParams.from_dict({"volume_correction": False, "jitter": 1.0})
+        SimParams.from_dict({})

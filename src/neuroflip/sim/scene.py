@@ -149,10 +149,16 @@ class SimParams:
             if not ok:
                 raise ConfigError(f"{prefix}.{key}", getattr(p, key), what)
         p.max_substeps = int(p.max_substeps)
+        if not p.volume_correction and p.jitter < LOW_JITTER:
+            warnings.warn(f"{prefix}.volume_correction=false with {prefix}.jitter={p.jitter}: "
+                          "near-regular seeding clusters under compression without the "
+                          "correction (the default dam break loses a fifth of its volume); "
+                          f"set {prefix}.jitter=1 with the correction off", stacklevel=2)
         return p
 
 
 FREE_SURFACES = ("cell", "ghost")
+LOW_JITTER = 0.5  # below this, the seeding is regular enough to need the volume correction
 
 
 @dataclass
