@@ -23,7 +23,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from neuroflip.bench.report import target
-from neuroflip.pipeline.config import build_simulation, with_scene
+from neuroflip.pipeline.config import build_simulation, with_scene, with_sim
 from neuroflip.sim.grid import FLUID
 
 
@@ -83,7 +83,7 @@ def run_sloshing(cfg, resolution, amplitude, frames, periods):
     m = wave_measures(t, h, periods)
     m.update(resolution=int(resolution), amplitude_m=float(liquid.amplitude),
              amplitude_cells=float(liquid.amplitude) / sim.dx, theory=theory,
-             period_error=(m["period"] - theory) / theory, series=h)
+             period_error=(m["period"] - theory) / theory, series=h, times=t)
     return m
 
 
@@ -123,7 +123,7 @@ def run_rest(cfg, frames):
 
 def conditions(spec) -> dict:
     """name -> sim.* keys; a bare list of names means sim.free_surface=name."""
-    if isinstance(spec, (str, int)) or not hasattr(spec, "items"):
+    if not hasattr(spec, "items"):
         return {str(c): {"free_surface": str(c)} for c in spec}
     return {str(k): dict(OmegaConf.to_container(v, resolve=True)) if v is not None else {}
             for k, v in spec.items()}
@@ -133,9 +133,7 @@ def bench_free_surface(cfg: DictConfig, run_dir: Path) -> dict:
     fs = cfg.free_surface
     out = {"conditions": {}}
     for cond, sim_keys in conditions(fs.conditions).items():
-        c = cfg.copy()
-        for key, value in sim_keys.items():
-            OmegaConf.update(c, f"sim.{key}", value)
+        c = with_sim(cfg, sim_keys)
         e = {"sim": sim_keys}
         e.update(sloshing={}, rest=run_rest(c, int(fs.rest_frames)))
         for R in fs.resolutions:
@@ -186,7 +184,7 @@ def plot_waves(out, path):
             m = e["small_wave"] if key == "small" else e["sloshing"][key]
             h = np.asarray(m["series"]) / m["amplitude_m"] / 2
             err = m["period_error"]
-            ax.plot(np.arange(len(h)) / 60.0, h,
+            ax.plot(m["times"], h,
                     label=f"{cond} ({100 * err:+.1f}%)" if np.isfinite(err) else
                     f"{cond} (no period)")
         title = (f"R={m['resolution']}, wave {m['amplitude_cells']:.2f} cells")

@@ -26,7 +26,8 @@ from omegaconf import OmegaConf
 
 from neuroflip.bench.stress_report import plot_tank, write_table
 from neuroflip.io.runs import copy_outputs
-from neuroflip.pipeline.config import build_simulation, solver_conf, solver_from_config, with_scene
+from neuroflip.pipeline.config import (build_simulation, solver_conf, solver_from_config,
+                                       with_scene, with_sim)
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.families import FAMILIES, make_scene
 from neuroflip.sim.particles import max_speed
@@ -147,8 +148,7 @@ def run_scene(cfg, scene, case: Case, frames):
     """One simulation of a case; its rows and how it ended."""
     c = _scene_cfg(cfg, scene, case.resolution)
     OmegaConf.update(c, "frames", int(frames))
-    for k, v in case.sim.items():
-        OmegaConf.update(c, f"sim.{k}", v)
+    c = with_sim(c, case.sim)
     for k, v in case.scene_keys.items():
         OmegaConf.update(c, f"scene.{k}", v)
     sim = build_simulation(c, solver=_solver(case.solver))

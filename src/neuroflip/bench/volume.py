@@ -13,7 +13,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from neuroflip.bench.report import target
-from neuroflip.pipeline.config import build_simulation, with_scene
+from neuroflip.pipeline.config import build_simulation, with_scene, with_sim
 
 
 def surge_front(sim):
@@ -22,11 +22,9 @@ def surge_front(sim):
 
 
 def run_setting(cfg, scene, resolution, frames, sim_overrides):
-    c = with_scene(cfg, scene, "volume.scenes")
+    c = with_sim(with_scene(cfg, scene, "volume.scenes"), sim_overrides)
     OmegaConf.update(c, "resolution", int(resolution))
     OmegaConf.update(c, "frames", int(frames))
-    for k, v in sim_overrides.items():
-        OmegaConf.update(c, f"sim.{k}", v)
     sim = build_simulation(c)
     vol, ke, front, ms = [1.0], [sim.kinetic_energy()], [surge_front(sim)], []
     for _ in range(frames):

@@ -60,6 +60,14 @@ def with_scene(cfg: DictConfig, scene: str, key: str) -> DictConfig:
     return c
 
 
+def with_sim(cfg: DictConfig, sim_keys: dict) -> DictConfig:
+    """A copy of cfg with the given sim.* keys set (name -> value)."""
+    c = cfg.copy()
+    for key, value in sim_keys.items():
+        OmegaConf.update(c, f"sim.{key}", value)
+    return c
+
+
 def solver_from_config(solver_cfg) -> object:
     """A solver from its config ({name: ..., options}): a DictConfig or a dict."""
     opts = OmegaConf.to_container(solver_cfg, resolve=True) if not isinstance(solver_cfg, dict) \
