@@ -42,6 +42,9 @@ nn_speed:            # neuroflip-bench task=nn_speed: NN against cold PCG on ide
   resolutions: [48, 80, 160]
   warmup_frames: 12
   systems: 3
+  step_resolutions: [80]   # the whole step with the network against the step with PCG here
+  step_frames: 5           # frames measured after the network's warm-up + 2 (the shipped
+                           # network blows up on the R = 80 dam break at frame 17: issue 13)
   network: nn        # nn = the shipped network, or a .ckpt path
 
 nn:                  # options of network solvers here (see conf/solver/nn.yaml)
@@ -51,7 +54,7 @@ nn:                  # options of network solvers here (see conf/solver/nn.yaml)
   guard_bound: null     # max_residual of `guarded` entries; null = conf/solver/nn_guarded.yaml
   device: cpu
   threads: null
-  chunk: 16384
+  chunk: 32768
   precision: fp32
 
 restrictions:        # neuroflip-bench task=restrictions: sim.active_region on against off

@@ -18,8 +18,10 @@ PRECISIONS = ("fp32", "bf16")
 def identical_systems(R):
     sim = build_simulation(compose("bench", [f"resolution={R}", "frames=20"]),
                            capture=frozenset({"p_prev", "phi", "u_star", "u_prev"}))
-    for _ in range(14):
+    for _ in range(13):
         sim.advance_frame()
+    sim.snapshot_live = True  # the network reads the simulator's grids, as in the loop
+    sim.advance_frame()
     s = sim.last_system.detached()
     s.frame = 10 ** 6  # past the warm-up
     out = {}

@@ -34,7 +34,8 @@ def test_sim_task_times_every_stage_and_the_peers(tmp_path):
     out, text = bench(tmp_path, "task=sim", "resolutions=[16]", "warmup_frames=2", "frames=2",
                       "peer_systems=1", "peer_repeats=1")
     e = json.load(open(out / "bench_sim.json"))["resolutions"]["16"]
-    assert {"advect", "p2g", "g2p", "level_set", "solve", "project"} <= set(e["stage_ms"])
+    # the fast kernels (the default) move the particles in one fused G2P + advection stage
+    assert {"p2g", "g2p_advect", "level_set", "solve", "project"} <= set(e["stage_ms"])
     assert e["non_pressure_over_solve"] > 0 and set(e["threads"]) == {"1", "2"}
     assert e["peers"] and e["peers"][0]["scipy_cg_residual"] <= 1e-5 * 1.0001
     assert e["speedup_vs_scipy_cg"] > 0 and "MIC(0)-PCG speedup" in text
@@ -55,13 +56,17 @@ def test_table1_task_writes_the_table(tmp_path):
 def test_nn_speed_task_compares_the_network_with_pcg(tmp_path):
     out, text = bench(tmp_path, "task=nn_speed", "nn_speed.resolutions=[16]",
                       "nn_speed.warmup_frames=9", "nn_speed.systems=1", "peer_repeats=1",
-                      targets=False)  # its targets are at 80^3 and 160^3
+                      "nn_speed.step_resolutions=[16]", "nn_speed.step_frames=2")
     r = json.load(open(out / "nn_speed.json"))
     e = r["resolutions"]["16"]
     assert r["flops_per_cell"] == 2 * (28 * 56 + 3 * 56 * 56 + 56) and r["peak_gflops"] > 0
+    assert r["bf16_peak_gflops"] > 0 and r["precision"] in ("fp32", "bf16")
     assert e["speedup"] > 0 and e["features_ns_per_cell"] > 0 and 0 < e[
-        "forward_fraction_of_peak"] < 1.5
-    assert "of fp32 peak" in text
+        "forward_fraction_of_peak"] < 1.5 and e["forward_fraction_of_bf16_peak"] > 0
+    assert "of the fp32 rate" in text and "of the bf16 rate" in text
+    st = r["steps"]["16"]
+    assert st["pcg_step_ms"] > 0 and st["nn_step_ms"] > 0 and st["ratio"] > 0
+    assert "target: nn_step_over_pcg_step_R16 = " in text
 
 
 @pytest.mark.parametrize("scene", ["flood_city"])  # sparse: a target line

@@ -119,6 +119,7 @@ def test_guard_corrects_steps_above_the_bound_and_counts_them(compose_sim_cfg):
                           "solver.warmup_frames=2", "solver.max_residual=0.05")
     assert cfg.solver.fallback == "correct"
     sim = build_simulation(cfg)
+    sim.snapshot_live = True  # last_system keeps its grids, for the solve below
     rows = [sim.advance_frame() for _ in range(6)]
     assert all(r["solver_residual"] <= 0.05 for r in rows)
     later = rows[2:]
@@ -186,3 +187,41 @@ def test_bf16_forward_where_the_cpu_has_it(compose_sim_cfg):
     assert np.abs(p16 - p32).max() <= 0.02 * np.abs(p32).max()
     with pytest.raises(ConfigError, match="solver.precision"):
         NNSolver(precision="fp8")
+
+
+@pytest.mark.parametrize("variant", ["beta", "beta1", "beta2"])
+def test_live_features_equal_the_frame_record_features(compose_sim_cfg, variant):
+    """The in-the-loop features, read in one pass from the simulator's grids, are the
+    training features of the frame record the same step writes (to float32 rounding),
+    next to obstacles and open sides too."""
+    from neuroflip.learn.features import build_features, build_features_live
+
+    got = {}
+
+    class Probe(NNSolver):
+        def _solve(self, system, x0):
+            got["live"] = build_features_live(variant, system).copy()
+            return self.pcg._solve(system, x0)
+
+    sim = build_simulation(compose_sim_cfg("scene=dam_obstacles", "resolution=16"),
+                           solver=Probe(warmup_frames=0), capture=RECORD_FIELDS)
+    for _ in range(6):
+        sim.advance_frame()
+    arrays, attrs = sim.frame_record()
+    s = sim.last_system
+    want = build_features(variant, s.cells - s.lo.astype(s.cells.dtype), arrays)
+    assert got["live"].shape == want.shape and len(want) > 100
+    np.testing.assert_allclose(got["live"], want, rtol=2e-6, atol=1e-7)
+    assert sim.last_system.live is None  # the grids are the step's own
+
+
+def test_folded_forward_equals_the_module():
+    from neuroflip.learn.inference import FoldedMLP
+
+    module = load_pressure_module(str(DEFAULT_CHECKPOINT))
+    x = torch.randn(5000, module.net.net[0].in_features) * 2
+    with torch.inference_mode():
+        want = module(x).double().numpy()
+    for chunk in (700, 16384):
+        got = FoldedMLP(module.net, chunk=chunk)(x.numpy())
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5 * np.abs(want).max())

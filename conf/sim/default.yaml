@@ -8,6 +8,7 @@ rho: 1000.0          # kg/m^3
 seed: 0              # particle jitter
 active_region: true  # grid kernels over the liquid's bounding box only (debug: false)
 fluid_only: true     # classical solvers over FLUID cells only (debug: false = every cell of the box)
+kernels: fast        # the step's kernels: fast (particles sorted by cell, band-limited parallel level set) or reference (debug: the previous kernels; the same frames within round-off)
 free_surface: ghost  # ghost: p = 0 where phi crosses 0 (ghost fluid); cell: p = 0 at AIR cells' centres
 thin_sheets: true    # cells with 0 < f < 1/2 keep their own distance where no cell beside them is inside (sheets thinner than half a cell count)
 surface_fit: splat   # phi from the particles' volume fraction: splat = the splat's profile inverted (exact for a flat surface); linear = its secant

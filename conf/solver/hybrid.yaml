@@ -6,4 +6,4 @@ iters: null
 warmup_frames: 8
 device: cpu
 threads: null
-chunk: 16384
+chunk: 32768

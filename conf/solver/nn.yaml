@@ -7,5 +7,5 @@ threads: null         # torch threads; null = torch's default
 max_residual: 10.0    # a prediction with a larger relative residual (or NaN) is a failure...
 fallback: error       # ...that stops the run (error) or is re-solved by PCG and counted (pcg)
 pcg_tol: 1.0e-5
-chunk: 16384         # cells per forward block (keeps activations in cache)
+chunk: 32768         # cells per forward block (keeps activations in cache)
 precision: fp32      # bf16: the linear layers in bf16 where the CPU has it natively (AMX, AVX512-BF16)

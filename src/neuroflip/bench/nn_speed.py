@@ -1,6 +1,7 @@
 """The network's speed (``neuroflip-bench task=nn_speed``): the NN solve against cold PCG
 (1e-5) on identical systems of one scene at several resolutions; features + forward ns per
-FLUID cell against the machine's measured fp32 matmul rate."""
+FLUID cell against the machine's measured fp32 and bf16 matmul rates; and the whole step
+with the network against the step with PCG."""
 
 from __future__ import annotations
 
@@ -20,12 +21,14 @@ from neuroflip.sim.solvers import PCGSolver
 SPEED_BOUNDS = {80: 3.0, 160: 5.0}
 
 
-def fp32_peak_gflops(n=2048, repeats=5):
-    """Measured fp32 matmul rate of this machine (torch, its default threads)."""
+def fp32_peak_gflops(n=2048, repeats=5, dtype=None):
+    """Measured matmul rate of this machine (torch, its default threads), fp32 or the
+    given dtype (bf16: AMX / AVX512-BF16 where the CPU has them)."""
     import torch
 
-    a = torch.randn(n, n)
-    b = torch.randn(n, n)
+    dtype = dtype or torch.float32
+    a = torch.randn(n, n).to(dtype)
+    b = torch.randn(n, n).to(dtype)
     torch.mm(a, b)
     ts = []
     for _ in range(repeats):
@@ -45,17 +48,21 @@ def mlp_flops_per_cell(module) -> int:
 def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
     from neuroflip.learn.nn_solver import NNSolver
 
+    import torch
+
     s = cfg.nn_speed
     numba.set_num_threads(max(cfg.thread_counts))
     peak = fp32_peak_gflops()
+    peak16 = fp32_peak_gflops(dtype=torch.bfloat16)
     _label, ncfg = solver_entry(s.network, cfg)
     nn = solver_from_config(ncfg)
     assert isinstance(nn, NNSolver)
     flops_per_cell = mlp_flops_per_cell(nn.module)
     pcg = PCGSolver(tol=float(cfg.solver.tol))
-    out = {"peak_gflops": peak, "flops_per_cell": flops_per_cell, "resolutions": {},
-           "targets": []}
-    print(f"fp32 matmul peak here: {peak:.1f} GFLOP/s; the MLP costs {flops_per_cell} FLOP/cell")
+    out = {"peak_gflops": peak, "bf16_peak_gflops": peak16, "flops_per_cell": flops_per_cell,
+           "precision": nn.precision, "resolutions": {}, "targets": []}
+    print(f"matmul rate here: fp32 {peak:.1f} GFLOP/s, bf16 {peak16:.1f} GFLOP/s; the MLP "
+          f"costs {flops_per_cell} FLOP/cell; the network runs in {nn.precision}")
     for R in s.resolutions:
         c = cfg.copy()
         OmegaConf.update(c, "resolution", int(R))
@@ -63,6 +70,7 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
         sim = build_simulation(c, capture=frozenset({"p_prev", "phi", "u_star", "u_prev"}))
         for _ in range(s.warmup_frames):
             sim.advance_frame()
+        sim.snapshot_live = True  # the network reads the grids, as in the loop
         systems = []
         for _ in range(s.systems):
             sim.advance_frame()
@@ -84,16 +92,48 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
              "features_ns_per_cell": median([x["features_ns_per_cell"] for x in res]),
              "forward_ns_per_cell": median([x["forward_ns_per_cell"] for x in res])}
         e["speedup"] = e["pcg_ms"] / e["nn_ms"]
-        e["forward_fraction_of_peak"] = flops_per_cell / (e["forward_ns_per_cell"] * 1e-9) \
-            / (peak * 1e9)
+        rate = flops_per_cell / (e["forward_ns_per_cell"] * 1e-9) / 1e9
+        e["forward_gflops"] = rate
+        e["forward_fraction_of_peak"] = rate / peak
+        e["forward_fraction_of_bf16_peak"] = rate / peak16
         out["resolutions"][str(R)] = e
         print(f"R={R:<4d} grid {e['grid']} FLUID cells {e['cells']:8d}: cold PCG {e['pcg_ms']:8.2f}"
               f" ms  NN {e['nn_ms']:8.2f} ms  -> {e['speedup']:.2f}x  |"
               f" features {e['features_ns_per_cell']:.1f} ns/cell, forward "
-              f"{e['forward_ns_per_cell']:.1f} ns/cell = "
-              f"{100 * e['forward_fraction_of_peak']:.1f}% of fp32 peak")
+              f"{e['forward_ns_per_cell']:.1f} ns/cell = {rate:.0f} GFLOP/s = "
+              f"{100 * e['forward_fraction_of_peak']:.1f}% of the fp32 rate, "
+              f"{100 * e['forward_fraction_of_bf16_peak']:.1f}% of the bf16 rate")
         if int(R) in SPEED_BOUNDS:
             out["targets"].append(target(f"nn_vs_cold_pcg_{R}", e["speedup"], ">=",
                                          SPEED_BOUNDS[int(R)]))
         sys.stdout.flush()
+    for R in s.get("step_resolutions", []):
+        out.setdefault("steps", {})[str(R)] = e = whole_step(cfg, ncfg, int(R))
+        print(f"R={R:<4d} whole step, median ms per frame: PCG {e['pcg_step_ms']:.1f} "
+              f"(solve {e['pcg_solve_ms']:.1f}), NN {e['nn_step_ms']:.1f} "
+              f"(solve {e['nn_solve_ms']:.1f})")
+        out["targets"].append(target(f"nn_step_over_pcg_step_R{R}", e["ratio"], "<=", 0.8))
     return out
+
+
+def whole_step(cfg, ncfg, R):
+    """Median ms per frame of the whole step with the config's PCG and with the network,
+    the same scene and frames (after the network's PCG warm-up)."""
+    from neuroflip.bench.timing import measure_run
+
+    from neuroflip.sim.errors import SimulationError
+
+    warm = int(ncfg.get("warmup_frames", 8)) + 2
+    res = {}
+    for label, solver in (("pcg", cfg.solver), ("nn", ncfg)):
+        c = cfg.copy()
+        OmegaConf.update(c, "solver", solver, merge=False)
+        try:
+            m, _ = measure_run(c, R, max(cfg.thread_counts), warm, int(cfg.nn_speed.step_frames))
+        except SimulationError as e:  # a raw network that blows up: say so, measure nothing
+            print(f"R={R} whole step with {label}: {e}")
+            m = {"step_ms": float("nan"), "solve_ms": float("nan")}
+        res[f"{label}_step_ms"] = m["step_ms"]
+        res[f"{label}_solve_ms"] = m["solve_ms"]
+    res["ratio"] = res["nn_step_ms"] / res["pcg_step_ms"]
+    return res

@@ -132,6 +132,7 @@ def capture_systems(cfg, p):
     OmegaConf.update(c, "frames", int(p.warmup_frames + p.systems * p.every))
     sim = build_simulation(c, solver=PCGSolver(tol=float(p.capture_tol)),
                            capture=RECORD_FIELDS)
+    sim.snapshot_live = True  # the network reads them, as in the loop
     for _ in range(p.warmup_frames):
         sim.advance_frame()
     systems, substeps = [], []

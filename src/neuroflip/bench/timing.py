@@ -49,7 +49,7 @@ def measure_run(cfg, resolution, threads, warmup, frames, keep_systems=0):
     stages = sorted(per_frame[0])
     med = {k: median([p[k] for p in per_frame]) for k in stages}
     non_pressure = [sum(v for k, v in p.items() if k != "solve") for p in per_frame]
-    particle = [sum(p[k] for k in PARTICLE_STAGES) for p in per_frame]
+    particle = [sum(p.get(k, 0.0) for k in PARTICLE_STAGES) for p in per_frame]
     return {
         "stage_ms": med,
         "non_pressure_ms": median(non_pressure),

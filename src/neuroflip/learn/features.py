@@ -12,6 +12,12 @@ grid (the active box) with p_prev, div (d_hat), phi (phi_hat), u_star and u_prev
 Neighbours are ordered i-1, i+1, j-1, j+1, k-1, k+1. Beyond the crop counts as
 SOLID (O = 1, p_prev = div = 0, phi repeated from the edge), as DESIGN.md says
 of cells outside the grid.
+
+``build_features_live`` is the in-the-loop path: the same features, read in one pass
+straight from the simulator's own grids (``PoissonSystem.live``: p_prev, phi, flags, the
+face velocities before and after the forces) and the system's d_hat, with nothing
+cropped, cast or cell-centred beforehand; it agrees with ``build_features`` on the
+system's box fields to float32 rounding (tested).
 """
 
 from __future__ import annotations
@@ -102,4 +108,67 @@ def build_features(variant, cells, fields):
               _f32(fields.get("phi") if code else None, _EMPTY3),
               _f32(fields.get("u_star") if code else None, _EMPTY4),
               _f32(fields.get("u_prev") if code == 2 else None, _EMPTY4), out)
+    return out
+
+
+@njit(parallel=True, cache=True)
+def _features_live(code, cells, nbr, lo, hi, d_hat, flags, p_prev, phi, u, v, w, uo, vo, wo,
+                   scale, out):
+    """``_features`` from the grids: cells are grid coordinates, the crop is [lo, hi),
+    nbr the FLUID neighbours' rows (-1 elsewhere: d_hat is 0 there), and u_star / u_prev
+    the face-averaged (u, v, w) / (uo, vo, wo) times ``scale`` (dt / dx)."""
+    for c in prange(cells.shape[0]):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        out[c, 0] = p_prev[i, j, k]
+        for d in range(6):
+            a = i + (d == 1) - (d == 0)
+            b = j + (d == 3) - (d == 2)
+            e = k + (d == 5) - (d == 4)
+            if lo[0] <= a < hi[0] and lo[1] <= b < hi[1] and lo[2] <= e < hi[2]:
+                out[c, 1 + 3 * d] = p_prev[a, b, e]
+                m = nbr[c, d]
+                out[c, 2 + 3 * d] = d_hat[m] if m >= 0 else 0.0
+                out[c, 3 + 3 * d] = 1.0 if flags[a, b, e] == SOLID else 0.0
+            else:  # beyond the crop: SOLID
+                out[c, 1 + 3 * d] = 0.0
+                out[c, 2 + 3 * d] = 0.0
+                out[c, 3 + 3 * d] = 1.0
+            if code > 0:
+                out[c, 21 + d] = phi[min(max(a, lo[0]), hi[0] - 1),
+                                     min(max(b, lo[1]), hi[1] - 1),
+                                     min(max(e, lo[2]), hi[2] - 1)]
+        if code == 0:
+            continue
+        out[c, 19] = d_hat[c]
+        out[c, 20] = phi[i, j, k]
+        sx = 0.5 * (u[i + 1, j, k] + u[i, j, k]) * scale
+        sy = 0.5 * (v[i, j + 1, k] + v[i, j, k]) * scale
+        sz = 0.5 * (w[i, j, k + 1] + w[i, j, k]) * scale
+        if code == 1:
+            out[c, 27] = sx
+            out[c, 28] = sy
+            out[c, 29] = sz
+        else:
+            px = 0.5 * (uo[i + 1, j, k] + uo[i, j, k]) * scale
+            py = 0.5 * (vo[i, j + 1, k] + vo[i, j, k]) * scale
+            pz = 0.5 * (wo[i, j, k + 1] + wo[i, j, k]) * scale
+            out[c, 27] = (sx * sx + sy * sy + sz * sz) - (px * px + py * py + pz * pz)
+
+
+def build_features_live(variant, system, out=None):
+    """float32 (n, dim) features of a system's FLUID cells from the simulator's grids
+    (``system.live``); ``out``, a preallocated array of at least n rows, is filled and
+    returned (its first n rows)."""
+    check_variant(variant)
+    g = system.live
+    n = system.n
+    dim = VARIANTS[variant]
+    if out is None or out.shape[0] < n or out.shape[1] != dim:
+        out = np.empty((n, dim), np.float32)
+    out = out[:n]
+    u, v, w = g["u"]
+    uo, vo, wo = g["u_old"]
+    _features_live(_CODES[variant], system.cells, system.nbr, system.lo, system.hi,
+                   system.d_hat, g["flags"], g["p_prev"], g["phi"], u, v, w, uo, vo, wo,
+                   float(system.dt / system.dx), out)
     return out

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from neuroflip.learn.features import NEEDS, build_features
+from neuroflip.learn.features import NEEDS, build_features, build_features_live
+from neuroflip.learn.inference import FoldedMLP
 from neuroflip.learn.model import load_pressure_module
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.solvers import PCGSolver, PressureSolver, SolveResult
@@ -42,11 +43,15 @@ def native_bf16() -> bool:
 
 class NNSolver(PressureSolver):
     name = "nn"
-    needs = frozenset({"p_prev", "phi", "u_star", "u_prev"})
+    # the features are read from the simulator's grids (PoissonSystem.live); a system
+    # without them (a stored frame) needs the crops of the frame record instead
+    needs = frozenset()
+    CROPS = frozenset({"p_prev", "phi", "u_star", "u_prev"})
+    embeddable = False
 
     def __init__(self, checkpoint=None, warmup_frames=8, device="cpu", threads=None,
                  max_residual=10.0, fallback="error", pcg_tol=1e-5, features=None,
-                 warm_start=False, chunk=16384, precision="fp32"):
+                 warm_start=False, chunk=32768, precision="fp32"):
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError("solver.device", device, "cpu (no CUDA device is visible)")
@@ -72,11 +77,14 @@ class NNSolver(PressureSolver):
             raise ConfigError("solver.max_residual", max_residual, "a number > 0")
         if precision not in PRECISIONS:
             raise ConfigError("solver.precision", precision, f"one of {list(PRECISIONS)}")
-        # bf16: the linear layers under autocast (normalisation and output stay fp32);
+        # bf16: the folded linear layers and their input in bf16 (output read as fp32);
         # only where the CPU has it natively, else fp32 (a CUDA device always has it)
         self.bf16 = precision == "bf16" and (device.startswith("cuda") or native_bf16())
         self.precision = "bf16" if self.bf16 else "fp32"
         self.net = self.module.net.to(device).eval()
+        self.forward = FoldedMLP(self.net, torch.bfloat16 if self.bf16 else torch.float32,
+                                 device, chunk)
+        self._x = None  # the features' buffer, reused across steps
         self.device = device
         self.checkpoint = str(path)
         if threads:
@@ -93,28 +101,29 @@ class NNSolver(PressureSolver):
         self.name = f"nn:{path.stem}" if checkpoint else "nn"
         self.last_timing = {}
 
-    def predict(self, system) -> np.ndarray:
-        """p_hat per FLUID cell from one forward pass."""
-        t0 = time.perf_counter()
+    def features(self, system) -> np.ndarray:
+        """float32 (n, dim) features of the system's FLUID cells: from the simulator's
+        grids in one pass where the system carries them, else from its crops."""
+        if system.live is not None:
+            self._x = build_features_live(self.variant, system, self._x)
+            return self._x[:system.n]
         fields = system.box_fields()  # the same fields a frame record stores
         missing = [f for f in NEEDS[self.variant] if fields.get(f) is None]
         if missing:
-            raise RuntimeError(f"the system carries no {missing}: the simulator must build "
-                               f"{sorted(self.needs)} for the NN solver")
+            raise RuntimeError(f"the system carries neither the simulator's grids nor "
+                               f"{missing}: build it with capture={sorted(self.CROPS)}")
         cells = system.cells - system.lo.astype(system.cells.dtype)
-        x = build_features(self.variant, cells, fields)
+        return build_features(self.variant, cells, fields)
+
+    def predict(self, system) -> np.ndarray:
+        """p_hat per FLUID cell from one forward pass."""
+        t0 = time.perf_counter()
+        x = self.features(system)
         t1 = time.perf_counter()
-        xt = torch.from_numpy(x).to(self.device)
-        with torch.inference_mode(), torch.autocast(self.device.split(":")[0],
-                                                    dtype=torch.bfloat16, enabled=self.bf16):
-            # in blocks: the hidden activations of a block stay in cache (3-4x faster per
-            # cell at 10^5 cells on this CPU than one pass over all of them)
-            p = torch.cat([self.net(xt[i:i + self.chunk]) for i in range(0, len(xt), self.chunk)]
-                          ) if len(xt) else xt.new_zeros(0)
-            p = p.to("cpu", torch.float64).numpy()
+        p = self.forward(x) if len(x) else np.zeros(0)
         t2 = time.perf_counter()
         self.last_timing = {"features_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3,
-                            "cells": len(cells)}
+                            "cells": int(system.n)}
         return p
 
     def _solve(self, system, x0):

@@ -40,10 +40,16 @@ SIM_KEYS_ADDED = {"free_surface": "cell", "volume_correction": False, "volume_st
                   "thin_sheets": False}
 
 
+# sim.* keys that change how fast frames are made, not what they hold (the kernels give
+# the same frames within round-off): not part of a dataset's identity
+SIM_SPEED_KEYS = ("kernels",)
+
+
 def data_config(cfg) -> dict:
     """The keys that define a dataset's contents (compared when an index already exists)."""
+    sim = OmegaConf.to_container(cfg.sim, resolve=True)
     return {"preset": OmegaConf.to_container(cfg.preset, resolve=True),
-            "sim": OmegaConf.to_container(cfg.sim, resolve=True),
+            "sim": {k: v for k, v in sim.items() if k not in SIM_SPEED_KEYS},
             "shard": int(cfg.shard), "seed_base": int(cfg.seed_base),
             "tolerance": float(cfg.tolerance), "max_iters": int(cfg.max_iters)}
 

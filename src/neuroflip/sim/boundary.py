@@ -152,6 +152,104 @@ def extrapolate(vel, valid, axis, lo, hi, layers):
     box[valid[sl] == 0] = 0.0
 
 
+@njit(parallel=True, cache=True)
+def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers):
+    """All layers of ``extrapolate`` in one call: a face filled in layer L is marked L + 1
+    and read from layer L + 1 on, so no pass is needed to promote the marks (the same
+    values as layer-by-layer: within a layer, only faces known before it are read)."""
+    nx, ny, nz = vel.shape
+    for layer in range(1, layers + 1):
+        for i in prange(i0, i1):
+            for j in range(j0, j1):
+                for k in range(k0, k1):
+                    if valid[i, j, k] != 0:
+                        continue
+                    s = 0.0
+                    c = 0
+                    if i > 0:
+                        q = valid[i - 1, j, k]
+                        if q != 0 and q <= layer:
+                            s += vel[i - 1, j, k]
+                            c += 1
+                    if i < nx - 1:
+                        q = valid[i + 1, j, k]
+                        if q != 0 and q <= layer:
+                            s += vel[i + 1, j, k]
+                            c += 1
+                    if j > 0:
+                        q = valid[i, j - 1, k]
+                        if q != 0 and q <= layer:
+                            s += vel[i, j - 1, k]
+                            c += 1
+                    if j < ny - 1:
+                        q = valid[i, j + 1, k]
+                        if q != 0 and q <= layer:
+                            s += vel[i, j + 1, k]
+                            c += 1
+                    if k > 0:
+                        q = valid[i, j, k - 1]
+                        if q != 0 and q <= layer:
+                            s += vel[i, j, k - 1]
+                            c += 1
+                    if k < nz - 1:
+                        q = valid[i, j, k + 1]
+                        if q != 0 and q <= layer:
+                            s += vel[i, j, k + 1]
+                            c += 1
+                    if c > 0:
+                        vel[i, j, k] = s / c
+                        valid[i, j, k] = layer + 1
+    for i in prange(i0, i1):
+        for j in range(j0, j1):
+            for k in range(k0, k1):
+                if valid[i, j, k] == 0:
+                    vel[i, j, k] = 0.0
+                else:
+                    valid[i, j, k] = 1
+
+
+def extrapolate_fast(vel, valid, axis, lo, hi, layers):
+    """``extrapolate`` in one kernel call (the same values)."""
+    i1 = hi[0] + (1 if axis == 0 else 0)
+    j1 = hi[1] + (1 if axis == 1 else 0)
+    k1 = hi[2] + (1 if axis == 2 else 0)
+    _extrapolate_layers(vel, valid, lo[0], i1, lo[1], j1, lo[2], k1, int(layers))
+
+
+@njit(parallel=True, cache=True)
+def mark_box(flags, base_flags, count, lo, hi):
+    """Every cell of the box: FLUID where it holds a particle and is not solid, else its
+    base flag (SOLID or AIR); the box needs no reset beforehand."""
+    for i in prange(lo[0], hi[0]):
+        for j in range(lo[1], hi[1]):
+            for k in range(lo[2], hi[2]):
+                b = base_flags[i, j, k]
+                flags[i, j, k] = FLUID if (count[i, j, k] > 0 and b != SOLID) else b
+
+
+def box_difference(alo, ahi, blo, bhi):
+    """The box [alo, ahi) minus the box [blo, bhi), as at most six disjoint boxes."""
+    lo = [int(x) for x in alo]
+    hi = [int(x) for x in ahi]
+    out = []
+    if any(h <= l for l, h in zip(lo, hi)):
+        return out
+    if any(int(h) <= int(l) for l, h in zip(blo, bhi)):  # nothing to take away
+        return [(lo, hi)]
+    for a in range(3):
+        below = (lo[a], min(hi[a], int(blo[a])))
+        above = (max(lo[a], int(bhi[a])), hi[a])
+        for l, h in (below, above):
+            if h > l:
+                plo, phi = list(lo), list(hi)
+                plo[a], phi[a] = l, h
+                out.append((plo, phi))
+        lo[a], hi[a] = max(lo[a], int(blo[a])), min(hi[a], int(bhi[a]))
+        if hi[a] <= lo[a]:
+            break
+    return out
+
+
 def box_slices(lo, hi, axis=None):
     """numpy slices of the box, of its cells (axis None) or of one face grid."""
     ext = [0, 0, 0]

@@ -18,6 +18,7 @@ a flat surface, so the volume from this level set is the particles' own volume.
 phi_hat is in cells (phi / dx), negative inside the liquid.
 """
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -133,6 +134,267 @@ def signed_distance(indicator, lo, hi, band, keep_outside=False):
     sl = tuple(slice(a, b) for a, b in zip(lo, hi))
     phi[sl] = sign[sl] * dist[sl]
     return phi
+
+
+# ------------------------------------------------------------------ the fast path
+# The same distances as ``signed_distance`` (the reference above: same updates, same order
+# of dependencies, so the same numbers), computed on box-local buffers and only where
+# they can change anything:
+# - the box's distance buffer is padded by one cell of ``band`` on every side, so the
+#   update reads its six neighbours without bounds tests (the reference treats a
+#   neighbour outside the box as ``band``: the same value);
+# - cells that no sweep can bring below ``band`` are skipped: an eikonal update is at
+#   least min(neighbours) + 1/sqrt(3), and a seed is >= 0, so a cell whose city-block
+#   distance m to the nearest seed has m / sqrt(3) >= band keeps ``band``. Each (i, j)
+#   row is swept only over its k-range of cells that can change, and a cell is updated
+#   only when a neighbour has changed since its last update (its update is a function
+#   of its neighbours, so it could not change either; Bak, McLaughlin & Renzi 2010's
+#   "locking" sweeps);
+# - each of the eight sweeps runs in parallel without changing its result: a sweep's
+#   update at (i, j, k) reads the new values of the three neighbours before it (in the
+#   sweep's order) and the old values of the three after it, in any order of the loop
+#   that respects this. The k-range is split into T chunks (of about equal work) and the
+#   i-range into blocks; chunk t works on block b at stage b + t, so when it reaches a
+#   plane, the chunk before it has finished that plane and the chunk after it has not
+#   started it (a pipelined wavefront; Detrixhe, Gibou & Min 2013 parallelise the same
+#   dependency graph along diagonal planes instead).
+
+SWEEP_BLOCK = 8  # i-planes per pipeline stage (a parallel launch costs ~2 us here)
+
+
+@njit(parallel=True, cache=True)
+def _box_indicator(density, lo, hi, linear, ind):
+    """phi_hat near the surface (cells, positive outside) over the box, as
+    ``surface_indicator``."""
+    bx, by, bz = ind.shape
+    for i in prange(bx):
+        for j in range(by):
+            for k in range(bz):
+                f = density[lo[0] + i, lo[1] + j, lo[2] + k]
+                if linear:
+                    ind[i, j, k] = (0.5 - f) / 0.75
+                else:
+                    f = min(max(f, 0.0), 1.0)
+                    if f >= 0.5:
+                        ind[i, j, k] = np.sqrt(2.0 * (1.0 - f)) - 1.0
+                    else:
+                        ind[i, j, k] = 1.0 - np.sqrt(2.0 * f)
+
+
+@njit(parallel=True, cache=True)
+def _seed_box(ind, band, keep_outside, dist, state, far):
+    """``_seed_from_indicator`` on box-local arrays: dist (padded by one cell, filled with
+    band), state 1 = seed (frozen), 0 = to sweep; ``far`` starts as the city-block
+    distance to the nearest seed (0 at seeds, a large number elsewhere)."""
+    bx, by, bz = ind.shape
+    big = bx + by + bz + 1
+    for i in prange(bx):
+        for j in range(by):
+            for k in range(bz):
+                s = ind[i, j, k]
+                out = s > 0.0
+                near = False
+                if i > 0 and (ind[i - 1, j, k] > 0.0) != out:
+                    near = True
+                elif i < bx - 1 and (ind[i + 1, j, k] > 0.0) != out:
+                    near = True
+                elif j > 0 and (ind[i, j - 1, k] > 0.0) != out:
+                    near = True
+                elif j < by - 1 and (ind[i, j + 1, k] > 0.0) != out:
+                    near = True
+                elif k > 0 and (ind[i, j, k - 1] > 0.0) != out:
+                    near = True
+                elif k < bz - 1 and (ind[i, j, k + 1] > 0.0) != out:
+                    near = True
+                if near or (keep_outside and 0.0 < s < 1.0):
+                    dist[i + 1, j + 1, k + 1] = min(abs(s), 1.0)
+                    state[i, j, k] = 1
+                    far[i, j, k] = 0
+                else:
+                    dist[i + 1, j + 1, k + 1] = band
+                    state[i, j, k] = 0
+                    far[i, j, k] = big
+
+
+@njit(parallel=True, cache=True)
+def _city_block(far):
+    """City-block distance transform in place (separable: one forward and one backward
+    pass along each axis)."""
+    bx, by, bz = far.shape
+    for j in prange(by):
+        for k in range(bz):
+            for i in range(1, bx):
+                far[i, j, k] = min(far[i, j, k], far[i - 1, j, k] + 1)
+            for i in range(bx - 2, -1, -1):
+                far[i, j, k] = min(far[i, j, k], far[i + 1, j, k] + 1)
+    for i in prange(bx):
+        for k in range(bz):
+            for j in range(1, by):
+                far[i, j, k] = min(far[i, j, k], far[i, j - 1, k] + 1)
+            for j in range(by - 2, -1, -1):
+                far[i, j, k] = min(far[i, j, k], far[i, j + 1, k] + 1)
+        for j in range(by):
+            for k in range(1, bz):
+                far[i, j, k] = min(far[i, j, k], far[i, j, k - 1] + 1)
+            for k in range(bz - 2, -1, -1):
+                far[i, j, k] = min(far[i, j, k], far[i, j, k + 1] + 1)
+
+
+@njit(parallel=True, cache=True)
+def _row_ranges(state, far, reach, rlo, rhi):
+    """Per (i, j) row, the k-range [rlo, rhi) of cells to sweep (state 0 and within
+    ``reach`` city-block steps of a seed); cells beyond reach get state 2."""
+    bx, by, bz = state.shape
+    for i in prange(bx):
+        for j in range(by):
+            a = bz
+            b = 0
+            for k in range(bz):
+                if state[i, j, k] == 0:
+                    if far[i, j, k] < reach:
+                        if k < a:
+                            a = k
+                        b = k + 1
+                    else:
+                        state[i, j, k] = 2
+            rlo[i, j] = a
+            rhi[i, j] = b
+
+
+@njit(cache=True)
+def _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, ka, kb, sk, big):
+    """One sweep's updates over the planes [ia, ib) (step si), every row j (step sj), and
+    the k-range [ka, kb) of each row (in the sweep's k direction)."""
+    by = state.shape[1]
+    j0, j1 = (0, by) if sj > 0 else (by - 1, -1)
+    for i in range(ia, ib, si):
+        for j in range(j0, j1, sj):
+            k0 = max(rlo[i, j], ka)
+            k1 = min(rhi[i, j], kb)
+            if k0 >= k1:
+                continue
+            kf, kl = (k0, k1) if sk > 0 else (k1 - 1, k0 - 1)
+            for k in range(kf, kl, sk):
+                if dirty[i + 1, j + 1, k + 1] == 0 or state[i, j, k] != 0:
+                    continue
+                dirty[i + 1, j + 1, k + 1] = 0
+                a = min(dist[i, j + 1, k + 1], dist[i + 2, j + 1, k + 1])
+                b = min(dist[i + 1, j, k + 1], dist[i + 1, j + 2, k + 1])
+                c = min(dist[i + 1, j + 1, k], dist[i + 1, j + 1, k + 2])
+                if a >= big and b >= big and c >= big:
+                    continue
+                d = _solve_eikonal(a, b, c)
+                if d < dist[i + 1, j + 1, k + 1]:
+                    dist[i + 1, j + 1, k + 1] = min(d, big)
+                    # only a changed value can change a neighbour's next update
+                    dirty[i, j + 1, k + 1] = 1
+                    dirty[i + 2, j + 1, k + 1] = 1
+                    dirty[i + 1, j, k + 1] = 1
+                    dirty[i + 1, j + 2, k + 1] = 1
+                    dirty[i + 1, j + 1, k] = 1
+                    dirty[i + 1, j + 1, k + 2] = 1
+
+
+@njit(parallel=True, cache=True)
+def _mark_seed_neighbours(state, dirty):
+    """Cells beside a seed are the ones the first update can change."""
+    bx, by, bz = state.shape
+    for i in prange(bx):
+        for j in range(by):
+            for k in range(bz):
+                if state[i, j, k] == 1:
+                    dirty[i, j + 1, k + 1] = 1
+                    dirty[i + 2, j + 1, k + 1] = 1
+                    dirty[i + 1, j, k + 1] = 1
+                    dirty[i + 1, j + 2, k + 1] = 1
+                    dirty[i + 1, j + 1, k] = 1
+                    dirty[i + 1, j + 1, k + 2] = 1
+
+
+@njit(parallel=True, cache=True)
+def _sweep_pipelined(dist, state, dirty, rlo, rhi, band, kcuts, block):
+    """The eight sweeps; the k-range is cut into len(kcuts) - 1 chunks (one a thread),
+    the i-range into blocks of ``block`` planes, and chunk t (in the sweep's k order)
+    works on block b at stage b + t."""
+    bx = state.shape[0]
+    T = kcuts.shape[0] - 1
+    nblk = (bx + block - 1) // block
+    for d in range(8):
+        si = 1 if d & 4 == 0 else -1
+        sj = 1 if d & 2 == 0 else -1
+        sk = 1 if d & 1 == 0 else -1
+        for stage in range(nblk + T - 1):
+            for t in prange(T):
+                b = stage - t
+                if b < 0 or b >= nblk:
+                    continue
+                if si > 0:
+                    ia, ib = b * block, min(bx, (b + 1) * block)
+                else:
+                    ia, ib = bx - 1 - b * block, max(-1, bx - 1 - (b + 1) * block)
+                chunk = np.int64(t) if sk > 0 else np.int64(T - 1) - np.int64(t)
+                _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, kcuts[chunk],
+                            kcuts[chunk + 1], sk, band)
+
+
+def _balanced_cuts(state, T):
+    """Cut the k-range into T chunks holding about the same number of cells to sweep."""
+    per_k = np.count_nonzero(state == 0, axis=(0, 1)).astype(np.float64)
+    total = per_k.sum()
+    bz = state.shape[2]
+    if T <= 1 or total == 0 or bz < 2:
+        return np.array([0, bz], np.int64)
+    T = min(T, bz)
+    c = np.cumsum(per_k)
+    cuts = np.searchsorted(c, total * np.arange(1, T) / T) + 1
+    return np.unique(np.concatenate([[0], np.clip(cuts, 1, bz - 1), [bz]])).astype(np.int64)
+
+
+@njit(parallel=True, cache=True)
+def _write_signed(phi, lo, ind, dist):
+    bx, by, bz = ind.shape
+    for i in prange(bx):
+        for j in range(by):
+            for k in range(bz):
+                d = dist[i + 1, j + 1, k + 1]
+                phi[lo[0] + i, lo[1] + j, lo[2] + k] = d if ind[i, j, k] > 0.0 else -d
+
+
+def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None):
+    """The fast path of ``signed_distance``: ``ind`` is the indicator over the box at
+    ``lo``; writes phi over the box in place (the caller keeps ``band`` elsewhere)."""
+    shape = ind.shape
+    if min(shape) <= 0:
+        return phi
+    T = int(threads or numba.get_num_threads())
+    dist = np.full((shape[0] + 2, shape[1] + 2, shape[2] + 2), float(band))
+    state = np.empty(shape, np.uint8)
+    far = np.empty(shape, np.int32)
+    _seed_box(ind, float(band), keep_outside, dist, state, far)
+    _city_block(far)
+    rlo = np.empty(shape[:2], np.int32)
+    rhi = np.empty(shape[:2], np.int32)
+    # m / sqrt(3) >= band  <=>  m >= band sqrt(3): sweep cells with m < reach
+    _row_ranges(state, far, int(np.ceil(float(band) * np.sqrt(3.0))), rlo, rhi)
+    dirty = np.zeros(dist.shape, np.uint8)
+    _mark_seed_neighbours(state, dirty)
+    _sweep_pipelined(dist, state, dirty, rlo, rhi, float(band), _balanced_cuts(state, T),
+                     SWEEP_BLOCK)
+    _write_signed(phi, np.asarray(lo, np.int64), ind, dist)
+    return phi
+
+
+def liquid_level_set_into(phi, density, lo, hi, band, fit="splat", thin=False):
+    """``liquid_level_set`` written into ``phi`` over the box [lo, hi) (phi must already
+    hold ``band`` outside it): the simulation's path, with no full-grid temporaries."""
+    lo = np.asarray(lo, np.int64)
+    hi = np.asarray(hi, np.int64)
+    shape = tuple(int(x) for x in np.maximum(hi - lo, 0))
+    if min(shape) <= 0:
+        return phi
+    ind = np.empty(shape)
+    _box_indicator(density, lo, hi, fit == "linear", ind)
+    return signed_distance_box(ind, lo, band, thin, phi)
 
 
 SURFACE_FITS = ("splat", "linear")

@@ -4,7 +4,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from neuroflip.sim.interp import gradient, sample, sample_velocity
+from neuroflip.sim.interp import cell_key, gradient, sample, sample_pair, sample_velocity
 
 
 def seed_particles(liquid_mask_fn, solid, dx, rng, jitter=1.0, surface_band=0.0):
@@ -80,6 +80,57 @@ def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
 
 
 @njit(parallel=True, cache=True)
+def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
+               gone, key, shape, bounds):
+    """G2P (``transfer.g2p_fused``) and then RK2 advection (``advect``) in one pass over
+    the particles: the first advection sample is the PIC value G2P already took. Also
+    writes each particle's new cell (``transfer.cell_key``) into ``key`` and the new
+    positions' per-thread (min, max) into bounds (T, 2, 3), for the next step's sort and
+    active box."""
+    inv_dx = 1.0 / dx
+    eps = 1e-4 * dx
+    r = flip_ratio
+    T = bounds.shape[0]
+    n = pos.shape[0]
+    for t in prange(T):
+        for a in range(3):
+            bounds[t, 0, a] = np.inf
+            bounds[t, 1, a] = -np.inf
+        for p in range((t * n) // T, ((t + 1) * n) // T):
+            x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
+            pu, ou = sample_pair(u, u_old, x, y, z, inv_dx, 0.0, 0.5, 0.5)
+            pv, ov = sample_pair(v, v_old, x, y, z, inv_dx, 0.5, 0.0, 0.5)
+            pw, ow = sample_pair(w, w_old, x, y, z, inv_dx, 0.5, 0.5, 0.0)
+            vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
+            vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
+            vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
+            xm, ym, zm = x + 0.5 * dt * pu, y + 0.5 * dt * pv, z + 0.5 * dt * pw
+            a, b, c = sample_velocity(u, v, w, xm, ym, zm, inv_dx)
+            out = False
+            nxp, o = _keep_inside(x + dt * a, eps, extent[0] - eps, open_mask[0], open_mask[1])
+            out |= o
+            nyp, o = _keep_inside(y + dt * b, eps, extent[1] - eps, open_mask[2], open_mask[3])
+            out |= o
+            nzp, o = _keep_inside(z + dt * c, eps, extent[2] - eps, open_mask[4], open_mask[5])
+            out |= o
+            pos[p, 0], pos[p, 1], pos[p, 2] = nxp, nyp, nzp
+            gone[p] = out
+            key[p] = cell_key(nxp, nyp, nzp, inv_dx, shape[0], shape[1], shape[2])
+            if nxp < bounds[t, 0, 0]:
+                bounds[t, 0, 0] = nxp
+            if nxp > bounds[t, 1, 0]:
+                bounds[t, 1, 0] = nxp
+            if nyp < bounds[t, 0, 1]:
+                bounds[t, 0, 1] = nyp
+            if nyp > bounds[t, 1, 1]:
+                bounds[t, 1, 1] = nyp
+            if nzp < bounds[t, 0, 2]:
+                bounds[t, 0, 2] = nzp
+            if nzp > bounds[t, 1, 2]:
+                bounds[t, 1, 2] = nzp
+
+
+@njit(parallel=True, cache=True)
 def push_out_of_solids(pos, solid_sdf, dx, extent):
     """Move particles that lie within a tenth of a cell of (or inside) a solid out along
     the solid's distance gradient. ``solid_sdf`` is cell-centred, metres, negative inside."""
@@ -130,12 +181,13 @@ def _bounds(pos, T):
     return out
 
 
-def active_box(pos, shape, dx, margin):
-    """Cell index box [lo, hi) holding every particle plus ``margin`` cells, clipped to the grid."""
+def active_box(pos, shape, dx, margin, bounds=None):
+    """Cell index box [lo, hi) holding every particle plus ``margin`` cells, clipped to the
+    grid; ``bounds`` (2, 3), the particles' (min, max), if already known."""
     n = np.array(shape)
     if pos.shape[0] == 0:
         return np.zeros(3, np.int64), np.zeros(3, np.int64)
-    b = _bounds(pos, numba.get_num_threads())
+    b = _bounds(pos, numba.get_num_threads()) if bounds is None else bounds
     lo = np.floor(b[0] / dx).astype(np.int64) - margin
     hi = np.floor(b[1] / dx).astype(np.int64) + 1 + margin
     return np.clip(lo, 0, n), np.clip(hi, 0, n)

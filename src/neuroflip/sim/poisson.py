@@ -310,16 +310,24 @@ class PoissonSystem:
     # the volume correction's share of d_hat (d_hat = dt div u* - source): an exact
     # projection leaves dt div u = source (divergence_error); empty when it is off
     source: np.ndarray = field(default_factory=lambda: NO_SOURCE)
+    # the simulator's own grids at assembly (not crops, not copies): p_prev, phi, flags,
+    # u (the three face grids of u*) and u_old (before the forces); solvers that build
+    # their input in place read them (the NN solver's features). None for stored frames
+    live: dict | None = None
 
     @property
     def n(self) -> int:
         return int(self.cells.shape[0])
 
     def detached(self) -> PoissonSystem:
-        """A copy that later steps cannot change: ``flags`` and the extras are views of
-        the simulation's live grids (a bench that keeps systems must keep these)."""
+        """A copy that later steps cannot change: ``flags``, the extras and ``live`` are
+        views of the simulation's grids (a bench that keeps systems must keep these)."""
+        live = None if self.live is None else {
+            k: ([a.copy() for a in v] if isinstance(v, (list, tuple)) else np.array(v, copy=True))
+            for k, v in self.live.items()}
         return replace(self, flags=self.flags.copy(), ghost_phi=self.ghost_phi.copy(),
-                       extras={k: np.array(v, copy=True) for k, v in self.extras.items()})
+                       extras={k: np.array(v, copy=True) for k, v in self.extras.items()},
+                       live=live)
 
     @property
     def has_singular(self) -> bool:

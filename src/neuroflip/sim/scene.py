@@ -130,6 +130,7 @@ class SimParams:
     volume_stiffness: float = 1.0  # the share of a cell's volume error corrected per step
     jitter: float = 0.05  # seeding: particles anywhere in their sub-cell (1) .. at its centre (0)
     surface_band: float = 2.0  # seeding: cells below the surface seeded unjittered
+    kernels: str = "fast"  # fast | reference: the step's kernels (debug: the previous ones)
 
     @classmethod
     def from_dict(cls, d, prefix="sim"):
@@ -144,7 +145,8 @@ class SimParams:
                   ("surface_fit", p.surface_fit in SURFACE_FITS, f"one of {list(SURFACE_FITS)}"),
                   ("volume_stiffness", 0 <= p.volume_stiffness <= 1, "a number in [0, 1]"),
                   ("jitter", 0 <= p.jitter <= 1, "a number in [0, 1]"),
-                  ("surface_band", p.surface_band >= 0, "a number >= 0 (cells)")]
+                  ("surface_band", p.surface_band >= 0, "a number >= 0 (cells)"),
+                  ("kernels", p.kernels in KERNELS, f"one of {list(KERNELS)}")]
         for key, ok, what in checks:
             if not ok:
                 raise ConfigError(f"{prefix}.{key}", getattr(p, key), what)
@@ -158,6 +160,7 @@ class SimParams:
 
 
 FREE_SURFACES = ("cell", "ghost")
+KERNELS = ("fast", "reference")
 LOW_JITTER = 0.5  # below this, the seeding is regular enough to need the volume correction
 
 

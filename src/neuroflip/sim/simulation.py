@@ -7,6 +7,7 @@ import time
 from collections import defaultdict
 from contextlib import contextmanager
 
+import numba
 import numpy as np
 
 from neuroflip.sim import boundary, levelset, particles, poisson, transfer
@@ -16,7 +17,7 @@ from neuroflip.sim.scene import SceneSpec, SimParams, build_initial_state
 from neuroflip.sim.solvers import PressureSolver, SolveResult
 
 # Stages that move particles (the ones the thread-scaling benchmark reports).
-PARTICLE_STAGES = ("p2g", "g2p", "advect")
+PARTICLE_STAGES = ("p2g", "g2p", "advect", "g2p_advect")
 
 RECORD_FIELDS = frozenset({"p_prev", "phi", "u_star", "u_prev"})
 
@@ -75,7 +76,16 @@ class Simulation:
         self.removed_particles = 0
         self.unconverged_steps = 0  # solves that stopped above their tolerance
         self.stage_ms = defaultdict(float)
+        self.fast = params.kernels == "fast"
+        # the fast path's particle order: every particle's cell (transfer.cell_key) and the
+        # particles' (min, max), both written by the fused G2P + advection; spare (pos,
+        # vel, key) buffers for the reorder
+        self._key = np.empty(self.pos.shape[0], np.int64)
+        transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64), self._key)
+        self._bounds = None
+        self._spare = None
         self.last_system = None
+        self.snapshot_live = False  # keep copies of each system's live grids (benches)
         self.last_result = None
         self._transfer_to_grid()
         self._build_level_set()
@@ -92,9 +102,12 @@ class Simulation:
         old_lo, old_hi = self.lo, self.hi
         if self.params.active_region:
             self.lo, self.hi = particles.active_box(self.pos, self.grid.shape, self.dx,
-                                                    self.layers + 2)
+                                                    self.layers + 2, self._bounds)
         else:
             self.lo, self.hi = np.zeros(3, np.int64), np.array(self.grid.shape, np.int64)
+        if self.fast:  # the new box is overwritten by the stages; clear what lies outside
+            self._clear_outside(old_lo, old_hi)
+            return
         # clear what the previous box left behind
         for a in range(3):
             sl = boundary.box_slices(old_lo, old_hi, a)
@@ -106,18 +119,58 @@ class Simulation:
         self.phi[sl] = self.params.band
         self.flags[sl] = self.base_flags[sl]
 
+    def _clear_outside(self, old_lo, old_hi):
+        """Reset the grids over the old box minus the new one (the fast path's stages
+        write every cell and face of the new box)."""
+        for a in range(3):
+            e = np.zeros(3, np.int64)
+            e[a] = 1
+            for lo, hi in boundary.box_difference(old_lo, old_hi + e, self.lo, self.hi + e):
+                sl = tuple(slice(l, h) for l, h in zip(lo, hi))
+                self.u[a][sl] = 0.0
+                self.valid[a][sl] = 0
+        for lo, hi in boundary.box_difference(old_lo, old_hi, self.lo, self.hi):
+            sl = tuple(slice(l, h) for l, h in zip(lo, hi))
+            self.density[sl] = 0.0
+            self.count[sl] = 0
+            self.phi[sl] = self.params.band
+            self.flags[sl] = self.base_flags[sl]
+
     # ------------------------------------------------------------ stages
     def _transfer_to_grid(self):
         self._update_box()
         out = (*self.u, *self.valid, self.density, self.count)
-        transfer.p2g(self.pos, self.vel, self.dx, self.grid.shape, self.lo, self.hi, out)
+        if not self.fast:
+            transfer.p2g(self.pos, self.vel, self.dx, self.grid.shape, self.lo, self.hi, out)
+            return
+        start, order = transfer.cell_order(self._key, self.lo, self.hi)
+        # keep the arrays in cell order, so that every particle loop reads the grid in order
+        if self._spare is None or self._spare[0].shape != self.pos.shape:
+            self._spare = (np.empty_like(self.pos), np.empty_like(self.vel),
+                           np.empty_like(self._key))
+        pos, vel, key = self._spare
+        transfer.gather_rows(self.pos, order, pos)
+        transfer.gather_rows(self.vel, order, vel)
+        transfer.gather_keys(self._key, order, key)
+        self._spare = (self.pos, self.vel, self._key)
+        self.pos, self.vel, self._key = pos, vel, key
+        transfer.p2g_sorted(self.pos, self.vel, start, self.dx, self.grid.shape, self.lo,
+                            self.hi, out)
 
     def _mark_cells(self):
-        boundary.mark_fluid(self.flags, self.count, self.lo, self.hi)
+        if self.fast:
+            boundary.mark_box(self.flags, self.base_flags, self.count, self.lo, self.hi)
+        else:
+            boundary.mark_fluid(self.flags, self.count, self.lo, self.hi)
 
     def _build_level_set(self):
-        self.phi = levelset.liquid_level_set(self.density, self.lo, self.hi, self.params.band,
-                                             self.params.surface_fit, self.params.thin_sheets)
+        p = self.params
+        if self.fast:  # phi already holds band outside the box (_update_box)
+            levelset.liquid_level_set_into(self.phi, self.density, self.lo, self.hi, p.band,
+                                           p.surface_fit, p.thin_sheets)
+        else:
+            self.phi = levelset.liquid_level_set(self.density, self.lo, self.hi, p.band,
+                                                 p.surface_fit, p.thin_sheets)
         if self.params.free_surface == "ghost":
             boundary.unmark_outside(self.flags, self.phi, self.lo, self.hi)
 
@@ -125,7 +178,8 @@ class Simulation:
         for a in range(3):
             if after_projection:
                 boundary.fluid_face_mask(self.valid[a], a, self.flags, self.lo, self.hi)
-            boundary.extrapolate(self.u[a], self.valid[a], a, self.lo, self.hi, self.layers)
+            fill = boundary.extrapolate_fast if self.fast else boundary.extrapolate
+            fill(self.u[a], self.valid[a], a, self.lo, self.hi, self.layers)
 
     def _enforce_boundaries(self):
         for a in range(3):
@@ -149,6 +203,8 @@ class Simulation:
                              density=self.density if vc else None,
                              stiffness=self.params.volume_stiffness if vc else 0.0)
         s.frame = self.frame
+        s.live = {"p_prev": self.p_prev, "phi": self.phi, "flags": self.flags, "u": self.u,
+                  "u_old": u_old}
         # extras are crops to the active box, which holds every FLUID cell and its
         # neighbours (but at the grid's own sides, beyond which lies SOLID or AIR)
         need = self.capture
@@ -207,19 +263,40 @@ class Simulation:
         self.p_prev = system.to_grid(result.p)
 
     def _transfer_to_particles(self, u_old):
+        if self.fast:
+            transfer.g2p_fused(self.pos, self.vel, *self.u, *u_old, self.dx,
+                               self.params.flip_ratio)
+            return
         du = [self.u[a] - u_old[a] for a in range(3)]
         transfer.g2p(self.pos, self.vel, *self.u, *du, self.dx, self.params.flip_ratio)
 
-    def _advect(self, dt):
-        gone = np.zeros(self.pos.shape[0], np.bool_)
-        particles.advect(self.pos, *self.u, self.dx, dt, self.extent, self.open_mask, gone)
+    def _advect(self, dt, gone=None):
+        if gone is None:  # (the fast path's G2P moved the particles already)
+            gone = np.zeros(self.pos.shape[0], np.bool_)
+            particles.advect(self.pos, *self.u, self.dx, dt, self.extent, self.open_mask, gone)
         if gone.any():
             keep = ~gone
             self.pos = np.ascontiguousarray(self.pos[keep])
             self.vel = np.ascontiguousarray(self.vel[keep])
+            self._key = np.ascontiguousarray(self._key[keep])
             self.removed_particles += int(gone.sum())
         if self.has_obstacles:
             particles.push_out_of_solids(self.pos, self.solid_sdf, self.dx, self.extent)
+        if self.fast and self.has_obstacles:  # pushed particles may have changed cell
+            transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
+                               self._key)
+            self._bounds = None
+
+    def _g2p_advect(self, u_old, dt):
+        """The fast path's G2P and advection in one pass (particles.g2p_advect)."""
+        gone = np.zeros(self.pos.shape[0], np.bool_)
+        T = numba.get_num_threads()
+        bounds = np.empty((T, 2, 3))
+        particles.g2p_advect(self.pos, self.vel, *self.u, *u_old, self.dx, dt,
+                             self.params.flip_ratio, self.extent, self.open_mask, gone,
+                             self._key, np.asarray(self.grid.shape, np.int64), bounds)
+        self._bounds = np.stack([bounds[:, 0].min(axis=0), bounds[:, 1].max(axis=0)])
+        return gone
 
     # ------------------------------------------------------------ the step
     def step(self, dt):
@@ -242,17 +319,25 @@ class Simulation:
             system = self._build_system(dt, u_old)
             # debug (sim.fluid_only: false): classical solvers iterate over every box cell
             embedded = poisson.embed_in_box(system) if (
-                not self.params.fluid_only and not self.solver.needs) else None
+                not self.params.fluid_only and getattr(self.solver, "embeddable", True)) else None
         with self._timed("solve"):
             result = self._solve(system, embedded)
+        # the live grids are the step's own: stale once it goes on (a bench that keeps
+        # systems for later solves asks for copies)
+        system.live = system.detached().live if self.snapshot_live else None
         with self._timed("project"):
             self._project(system, result)
             self._extrapolate(after_projection=True)
             self._enforce_boundaries()
-        with self._timed("g2p"):
-            self._transfer_to_particles(u_old)
-        with self._timed("advect"):
-            self._advect(dt)
+        if self.fast:
+            with self._timed("g2p_advect"):
+                gone = self._g2p_advect(u_old, dt)
+                self._advect(dt, gone)
+        else:
+            with self._timed("g2p"):
+                self._transfer_to_particles(u_old)
+            with self._timed("advect"):
+                self._advect(dt)
         self.time += dt
         self.dt_prev = dt
         self.steps += 1

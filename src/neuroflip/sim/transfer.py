@@ -1,16 +1,24 @@
 """Particle <-> grid transfers: P2G onto the MAC faces, G2P with a PIC/FLIP blend.
 
-P2G is a scatter, which races under ``prange``; each thread therefore splats
-its own slice of particles into private buffers that are summed afterwards,
-over the active box only. ``p2g_serial`` is the same splat on one thread and is
-the reference the parallel kernel is tested against.
+P2G is a scatter, which races under ``prange``. The reference kernel (``p2g``) has each
+thread splat its own slice of particles into private buffers that are summed
+afterwards, over the active box only; ``p2g_serial`` is the same splat on one thread.
+
+The fast path (``sort_by_cell`` then ``p2g_sorted``) first orders the particles by cell
+(a counting sort, stable, one pass), so that a cell's particles are neighbours in
+memory and every stage that reads or writes the grid through them touches memory in
+order. A particle splats into the cells and faces of its own cell and the ones beside
+it, so slabs of at least two cells along x whose particles are splatted in two
+colours (even slabs, then odd) never write the same place at once: one set of box
+buffers, no per-thread copies to sum. ``g2p_fused`` samples u and u_old with the same
+weights (the FLIP update is u - u_old, linear in both), so no du grids are made.
 """
 
 import numba
 import numpy as np
 from numba import njit, prange
 
-from neuroflip.sim.interp import base_frac, sample_velocity
+from neuroflip.sim.interp import base_frac, cell_key, sample_pair, sample_velocity
 
 
 @njit(inline="always", cache=True)
@@ -168,3 +176,245 @@ def g2p(pos, vel, u, v, w, du, dv, dw, dx, flip_ratio):
         vel[p, 0] = (1.0 - flip_ratio) * pu + flip_ratio * (vel[p, 0] + fu)
         vel[p, 1] = (1.0 - flip_ratio) * pv + flip_ratio * (vel[p, 1] + fv)
         vel[p, 2] = (1.0 - flip_ratio) * pw + flip_ratio * (vel[p, 2] + fw)
+
+
+# ------------------------------------------------------------------ the fast path
+@njit(parallel=True, cache=True)
+def cell_keys(pos, dx, shape, key):
+    """Every particle's grid cell (``cell_key``) into key (int64)."""
+    inv_dx = 1.0 / dx
+    for p in prange(pos.shape[0]):
+        key[p] = cell_key(pos[p, 0], pos[p, 1], pos[p, 2], inv_dx, shape[0], shape[1], shape[2])
+
+
+@njit(cache=True)
+def _counting_order(key, lo, bshape, start, order):
+    """Stable counting sort of the particles by box-local cell (i-major): start[c] = first
+    slot of box cell c, order[slot] = particle."""
+    mask = (np.int64(1) << 21) - 1
+    local = np.empty(key.shape[0], np.int32)
+    by, bz = bshape[1], bshape[2]
+    for p in range(key.shape[0]):
+        g = key[p]
+        c = (((g >> 42) - lo[0]) * by + (((g >> 21) & mask) - lo[1])) * bz + ((g & mask) - lo[2])
+        local[p] = c
+        start[c + 1] += 1
+    for c in range(1, start.shape[0]):
+        start[c] += start[c - 1]
+    fill = start[:-1].copy()
+    for p in range(key.shape[0]):
+        c = local[p]
+        order[fill[c]] = p
+        fill[c] += 1
+
+
+@njit(parallel=True, cache=True)
+def gather_rows(src, order, out):
+    """out[q] = src[order[q]] for (n, 3) rows."""
+    for q in prange(order.shape[0]):
+        p = order[q]
+        out[q, 0] = src[p, 0]
+        out[q, 1] = src[p, 1]
+        out[q, 2] = src[p, 2]
+
+
+@njit(parallel=True, cache=True)
+def gather_keys(src, order, out):
+    for q in prange(order.shape[0]):
+        out[q] = src[order[q]]
+
+
+def cell_order(key, lo, hi):
+    """(start, order): the particles of box cell c (i-major) are order[start[c]:start[c+1]],
+    in their storage order (a stable counting sort of ``key``, from ``cell_keys``, over the
+    box [lo, hi), which must hold every particle)."""
+    lo = np.asarray(lo, np.int64)
+    bshape = np.maximum(np.asarray(hi, np.int64) - lo, 0)
+    start = np.zeros(int(np.prod(bshape)) + 1, np.int64)
+    order = np.empty(key.shape[0], np.int32)
+    _counting_order(key, lo, bshape, start, order)
+    return start, order
+
+
+def sort_by_cell(pos, vel, dx, shape, lo, hi, pos_out, vel_out):
+    """Counting sort of the particles by box-local cell into ``pos_out``/``vel_out``.
+    Returns start (cells + 1): the particles of box cell c are [start[c], start[c + 1])."""
+    key = np.empty(pos.shape[0], np.int64)
+    cell_keys(pos, dx, np.asarray(shape, np.int64), key)
+    start, order = cell_order(key, lo, hi)
+    gather_rows(pos, order, pos_out)
+    gather_rows(vel, order, vel_out)
+    return start
+
+
+def slab_chunks(start, bshape, parts):
+    """Cut the box's x-slabs into chunks of >= 2 slabs holding about n / parts particles
+    each: (edges of the chunks in slabs, as an int64 array)."""
+    bx, plane = int(bshape[0]), int(bshape[1] * bshape[2])
+    per_slab = np.diff(start[::plane]) if plane else np.zeros(bx, np.int64)
+    n = int(start[-1])
+    target = max(1, n // max(1, parts))
+    edges = [0]
+    acc = 0
+    for i in range(bx):
+        acc += int(per_slab[i])
+        if acc >= target and i + 1 - edges[-1] >= 2 and bx - (i + 1) >= 2:
+            edges.append(i + 1)
+            acc = 0
+    edges.append(bx)
+    return np.asarray(edges, np.int64)
+
+
+@njit(inline="always", cache=True)
+def _splat_flat(buf, sb0, sb1, g0, g1, g2, n0, n1, n2, o0, o1, o2, value):
+    """Trilinear splat of one sample into an interleaved (weight, weight * value) buffer,
+    flat, of box strides (sb0, sb1, 1) times 2."""
+    i, fx = base_frac(g0, n0)
+    j, fy = base_frac(g1, n1)
+    k, fz = base_frac(g2, n2)
+    b = 2 * ((i - o0) * sb0 + (j - o1) * sb1 + (k - o2))
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    di = 2 * sb0
+    dj = 2 * sb1
+    w = gx * gy * gz
+    buf[b] += w
+    buf[b + 1] += w * value
+    w = gx * gy * fz
+    buf[b + 2] += w
+    buf[b + 3] += w * value
+    w = gx * fy * gz
+    buf[b + dj] += w
+    buf[b + dj + 1] += w * value
+    w = gx * fy * fz
+    buf[b + dj + 2] += w
+    buf[b + dj + 3] += w * value
+    b += di
+    w = fx * gy * gz
+    buf[b] += w
+    buf[b + 1] += w * value
+    w = fx * gy * fz
+    buf[b + 2] += w
+    buf[b + 3] += w * value
+    w = fx * fy * gz
+    buf[b + dj] += w
+    buf[b + dj + 1] += w * value
+    w = fx * fy * fz
+    buf[b + dj + 2] += w
+    buf[b + dj + 3] += w * value
+
+
+@njit(parallel=True, cache=True)
+def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu, bv, bw, dens,
+                   cnt, pmass):
+    """Splat the particles in ``order`` chunk by chunk of x-slabs (``edges``), even chunks
+    then odd ones; bu/bv/bw: flat interleaved face buffers of the box, dens/cnt: box cells."""
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    o0, o1, o2 = lo[0], lo[1], lo[2]
+    bx, by, bz = bshape[0], bshape[1], bshape[2]
+    plane = by * bz
+    nch = edges.shape[0] - 1
+    for colour in range(2):
+        for c in prange((nch - colour + 1) // 2):
+            ch = 2 * c + colour
+            for q in range(start[edges[ch] * plane], start[edges[ch + 1] * plane]):
+                p = order[q]
+                gx = pos[p, 0] * inv_dx
+                gy = pos[p, 1] * inv_dx
+                gz = pos[p, 2] * inv_dx
+                _splat_flat(bu, by * bz, bz, gx, gy - 0.5, gz - 0.5, nx + 1, ny, nz, o0, o1, o2,
+                            vel[p, 0])
+                _splat_flat(bv, (by + 1) * bz, bz, gx - 0.5, gy, gz - 0.5, nx, ny + 1, nz, o0,
+                            o1, o2, vel[p, 1])
+                _splat_flat(bw, by * (bz + 1), bz + 1, gx - 0.5, gy - 0.5, gz, nx, ny, nz + 1,
+                            o0, o1, o2, vel[p, 2])
+                ci, fx = base_frac(gx - 0.5, nx)
+                cj, fy = base_frac(gy - 0.5, ny)
+                ck, fz = base_frac(gz - 0.5, nz)
+                ci -= o0
+                cj -= o1
+                ck -= o2
+                for a in range(2):
+                    wx = fx if a else 1.0 - fx
+                    for b in range(2):
+                        wy = fy if b else 1.0 - fy
+                        for e in range(2):
+                            wz = fz if e else 1.0 - fz
+                            dens[ci + a, cj + b, ck + e] += wx * wy * wz * pmass
+                ii = min(max(int(gx), 0), nx - 1) - o0
+                jj = min(max(int(gy), 0), ny - 1) - o1
+                kk = min(max(int(gz), 0), nz - 1) - o2
+                cnt[ii, jj, kk] += 1
+
+
+@njit(parallel=True, cache=True)
+def _reduce_interleaved(buf, out, valid, lo):
+    """Face velocities (weighted means) and masks from an interleaved box buffer."""
+    bx, by, bz = buf.shape[0], buf.shape[1], buf.shape[2]
+    for i in prange(bx):
+        for j in range(by):
+            for k in range(bz):
+                ww = buf[i, j, k, 0]
+                if ww > 1e-9:
+                    out[lo[0] + i, lo[1] + j, lo[2] + k] = buf[i, j, k, 1] / ww
+                    valid[lo[0] + i, lo[1] + j, lo[2] + k] = 1
+                else:
+                    out[lo[0] + i, lo[1] + j, lo[2] + k] = 0.0
+                    valid[lo[0] + i, lo[1] + j, lo[2] + k] = 0
+
+
+@njit(parallel=True, cache=True)
+def _copy_cells(dens, cnt, out_dens, out_cnt, lo):
+    bx, by, bz = dens.shape
+    for i in prange(bx):
+        for j in range(by):
+            for k in range(bz):
+                out_dens[lo[0] + i, lo[1] + j, lo[2] + k] = dens[i, j, k]
+                out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = cnt[i, j, k]
+
+
+def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125):
+    """``p2g`` through a cell order (``cell_order``): the same fields (the sums taken in
+    cell order), one set of box buffers splatted slab-chunk by slab-chunk in two colours,
+    each face's weight and weighted velocity side by side in memory."""
+    lo = np.asarray(lo, np.int64)
+    hi = np.asarray(hi, np.int64)
+    if np.any(hi <= lo):
+        return
+    bx, by, bz = (int(x) for x in hi - lo)
+    bu = np.zeros((bx + 1, by, bz, 2))
+    bv = np.zeros((bx, by + 1, bz, 2))
+    bw = np.zeros((bx, by, bz + 1, 2))
+    dens = np.zeros((bx, by, bz))
+    cnt = np.zeros((bx, by, bz), np.int32)
+    edges = slab_chunks(start, hi - lo, 8 * numba.get_num_threads())
+    _splat_ordered(pos, vel, order, 1.0 / dx, np.asarray(shape, np.int64), lo, hi - lo, start,
+                   edges, bu.reshape(-1), bv.reshape(-1), bw.reshape(-1), dens, cnt, pmass)
+    u, v, w, valid_u, valid_v, valid_w, density, count = out
+    _reduce_interleaved(bu, u, valid_u, lo)
+    _reduce_interleaved(bv, v, valid_v, lo)
+    _reduce_interleaved(bw, w, valid_w, lo)
+    _copy_cells(dens, cnt, density, count, lo)
+
+
+def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125):
+    """``p2g`` for particles already in cell order (``sort_by_cell``)."""
+    p2g_ordered(pos, vel, start, np.arange(pos.shape[0], dtype=np.int32), dx, shape, lo, hi,
+                out, pmass)
+
+
+@njit(parallel=True, cache=True)
+def g2p_fused(pos, vel, u, v, w, u_old, v_old, w_old, dx, flip_ratio):
+    """``g2p`` with du = u - u_old sampled as sample(u) - sample(u_old) (the same value up
+    to rounding: trilinear sampling is linear), weights computed once per component."""
+    inv_dx = 1.0 / dx
+    r = flip_ratio
+    for p in prange(pos.shape[0]):
+        x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
+        pu, ou = sample_pair(u, u_old, x, y, z, inv_dx, 0.0, 0.5, 0.5)
+        pv, ov = sample_pair(v, v_old, x, y, z, inv_dx, 0.5, 0.0, 0.5)
+        pw, ow = sample_pair(w, w_old, x, y, z, inv_dx, 0.5, 0.5, 0.0)
+        vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
+        vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
+        vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))

@@ -1,0 +1,165 @@
+"""The fast path's kernels (sim.kernels=fast) against the previous ones they replace
+(sim.kernels=reference): the same fields, and the same frames within round-off."""
+
+import numba
+import numpy as np
+import pytest
+from scipy.ndimage import gaussian_filter
+
+from neuroflip.pipeline.config import build_simulation, compose
+from neuroflip.sim import boundary, levelset, particles, transfer
+
+
+def _box(rng, shape):
+    lo = np.array([rng.integers(0, 3) for _ in range(3)], np.int64)
+    hi = np.array(shape, np.int64) - np.array([rng.integers(0, 3) for _ in range(3)])
+    return lo, hi
+
+
+@pytest.mark.parametrize("trial", range(12))
+def test_level_set_fast_equals_reference(trial):
+    """Band-limited, locking, pipelined sweeps give the reference's distances exactly,
+    for any thread count (the dependency graph of every sweep is kept)."""
+    rng = np.random.default_rng(trial)
+    shape = tuple(int(x) for x in rng.integers(3, 26, 3))
+    ind = rng.normal(size=shape) * rng.uniform(0.3, 3) + rng.uniform(-1, 1)
+    if trial % 2:  # smooth surfaces, like a liquid's
+        ind = gaussian_filter(ind, 2) * 5
+    lo, hi = _box(rng, shape)
+    band = float(rng.choice([2.0, 3.5, 5.0]))
+    thin = trial % 3 == 0
+    ref = levelset.signed_distance(ind, lo, hi, band, thin)
+    sl = tuple(slice(a, b) for a, b in zip(lo, hi))
+    for threads in (1, 2, 3):
+        phi = np.full(shape, band)
+        levelset.signed_distance_box(np.ascontiguousarray(ind[sl]), lo, band, thin, phi,
+                                     threads=threads)
+        np.testing.assert_array_equal(phi, ref)
+
+
+def _particles(rng, n, shape, dx):
+    pos = rng.random((n, 3)) * np.array(shape) * dx
+    pos[: n // 20] = np.clip(pos[: n // 20], 0, 0.3 * dx)  # some at the walls (clamped weights)
+    return pos, rng.standard_normal((n, 3))
+
+
+def _outputs(shape):
+    nx, ny, nz = shape
+    return [np.zeros((nx + 1, ny, nz)), np.zeros((nx, ny + 1, nz)), np.zeros((nx, ny, nz + 1)),
+            np.zeros((nx + 1, ny, nz), np.uint8), np.zeros((nx, ny + 1, nz), np.uint8),
+            np.zeros((nx, ny, nz + 1), np.uint8), np.zeros(shape), np.zeros(shape, np.int32)]
+
+
+def test_sorted_coloured_p2g_equals_reference():
+    rng = np.random.default_rng(3)
+    shape, dx = (23, 9, 11), 0.05
+    pos, vel = _particles(rng, 6000, shape, dx)
+    pos[:, 0] *= 0.6  # particles in part of the box only, unevenly
+    lo, hi = np.array([0, 0, 0], np.int64), np.array(shape, np.int64)
+    ref, new = _outputs(shape), _outputs(shape)
+    transfer.p2g_serial(pos, vel, dx, shape, lo, hi, ref)
+    key = np.empty(len(pos), np.int64)
+    transfer.cell_keys(pos, dx, np.array(shape, np.int64), key)
+    start, order = transfer.cell_order(key, lo, hi)
+    assert start[-1] == len(pos) and sorted(order) == list(range(len(pos)))
+    transfer.p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, new)
+    for a, b in zip(ref, new):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
+    # the same through a physical sort
+    ps, vs = np.empty_like(pos), np.empty_like(vel)
+    start2 = transfer.sort_by_cell(pos, vel, dx, shape, lo, hi, ps, vs)
+    np.testing.assert_array_equal(start2, start)
+    again = _outputs(shape)
+    transfer.p2g_sorted(ps, vs, start2, dx, shape, lo, hi, again)
+    for a, b in zip(ref, again):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
+
+
+def test_slab_chunks_are_two_slabs_wide():
+    for bx in (1, 2, 3, 5, 17, 40):
+        start = np.concatenate([[0], np.cumsum(np.random.default_rng(bx).integers(0, 50, bx * 6))])
+        edges = transfer.slab_chunks(start, np.array([bx, 2, 3]), 16)
+        assert edges[0] == 0 and edges[-1] == bx
+        if len(edges) > 2:
+            assert np.all(np.diff(edges) >= 2)
+
+
+def test_fused_g2p_advect_equals_g2p_then_advect():
+    rng = np.random.default_rng(5)
+    shape, dx, dt = (10, 8, 6), 0.1, 0.02
+    pos, vel = _particles(rng, 3000, shape, dx)
+    u = [rng.standard_normal(s) for s in ((11, 8, 6), (10, 9, 6), (10, 8, 7))]
+    u_old = [a + 0.1 * rng.standard_normal(a.shape) for a in u]
+    extent = np.array(shape) * dx
+    open_mask = np.array([0, 1, 0, 0, 0, 0], np.uint8)  # particles may leave through x+
+    p1, v1 = pos.copy(), vel.copy()
+    transfer.g2p(p1, v1, *u, *[a - b for a, b in zip(u, u_old)], dx, 0.95)
+    v2 = vel.copy()
+    transfer.g2p_fused(pos.copy(), v2, *u, *u_old, dx, 0.95)
+    np.testing.assert_allclose(v2, v1, rtol=0, atol=1e-12)
+    gone1 = np.zeros(len(pos), np.bool_)
+    particles.advect(p1, *u, dx, dt, extent, open_mask, gone1)
+    p3, v3 = pos.copy(), vel.copy()
+    gone3 = np.zeros(len(pos), np.bool_)
+    key = np.empty(len(pos), np.int64)
+    T = numba.get_num_threads()
+    bounds = np.empty((T, 2, 3))
+    particles.g2p_advect(p3, v3, *u, *u_old, dx, dt, 0.95, extent, open_mask, gone3, key,
+                         np.array(shape, np.int64), bounds)
+    np.testing.assert_allclose(v3, v1, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(p3, p1, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(gone3, gone1)
+    assert gone1.any()
+    want = np.empty_like(key)
+    transfer.cell_keys(p3, dx, np.array(shape, np.int64), want)
+    np.testing.assert_array_equal(key, want)
+    np.testing.assert_allclose(bounds[:, 0].min(0), p3.min(0))
+    np.testing.assert_allclose(bounds[:, 1].max(0), p3.max(0))
+
+
+def test_extrapolation_in_one_call_equals_layer_by_layer():
+    rng = np.random.default_rng(7)
+    for axis in range(3):
+        shape = [9, 8, 7]
+        shape[axis] += 1
+        vel = rng.standard_normal(shape)
+        valid = (rng.random(shape) < 0.15).astype(np.uint8)
+        lo, hi = np.array([1, 0, 2]), np.array([9, 7, 7])
+        a_vel, a_valid = vel.copy(), valid.copy()
+        b_vel, b_valid = vel.copy(), valid.copy()
+        boundary.extrapolate(a_vel, a_valid, axis, lo, hi, 3)
+        boundary.extrapolate_fast(b_vel, b_valid, axis, lo, hi, 3)
+        np.testing.assert_array_equal(b_vel, a_vel)
+        np.testing.assert_array_equal(b_valid, a_valid)
+
+
+def test_box_difference_is_exact():
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        alo, ahi = rng.integers(0, 4, 3), rng.integers(4, 9, 3)
+        blo, bhi = rng.integers(0, 6, 3), rng.integers(3, 10, 3)
+        want = np.zeros((10, 10, 10), np.int32)
+        want[tuple(slice(a, b) for a, b in zip(alo, ahi))] = 1
+        want[tuple(slice(a, b) for a, b in zip(blo, bhi))] = 0
+        got = np.zeros_like(want)
+        for lo, hi in boundary.box_difference(alo, ahi, blo, bhi):
+            got[tuple(slice(a, b) for a, b in zip(lo, hi))] += 1
+        np.testing.assert_array_equal(got, want)  # covered once, nothing else
+
+
+@pytest.mark.parametrize("scene,res,frames", [("dam_break", 16, 24), ("dam_obstacles", 16, 16),
+                                              ("ball_hits_surface", 16, 16)])
+def test_fast_frames_equal_reference_frames(scene, res, frames):
+    """The whole step: the fast kernels give the reference kernels' frames (volume,
+    energy, solver iterations) within round-off."""
+    rows = {}
+    for k in ("reference", "fast"):
+        cfg = compose("simulate", [f"scene={scene}", f"resolution={res}", f"frames={frames}",
+                                   f"sim.kernels={k}"])
+        sim = build_simulation(cfg)
+        rows[k] = [sim.advance_frame() for _ in range(frames)]
+    for a, b in zip(rows["reference"], rows["fast"]):
+        assert a["particles"] == b["particles"]
+        assert a["solver_iters"] == b["solver_iters"]
+        assert abs(a["volume_ratio"] - b["volume_ratio"]) < 1e-9
+        assert abs(a["kinetic_energy"] - b["kinetic_energy"]) <= 1e-9 * max(1.0, a["kinetic_energy"])
