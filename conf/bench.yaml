@@ -21,6 +21,7 @@ frames: 20           # frames measured per resolution
 peer_systems: 3      # Poisson systems exported from the measured frames for scipy / pyamg
 peer_repeats: 3      # timings are the median of this many solves
 thread_counts: [1, 2]
+compare_kernels: true  # task=sim also times the reference kernels (sim.kernels=reference)
 resolution: null
 threads: null
 progress: false

@@ -123,14 +123,17 @@ def test_extrapolation_in_one_call_equals_layer_by_layer():
         shape = [9, 8, 7]
         shape[axis] += 1
         vel = rng.standard_normal(shape)
-        valid = (rng.random(shape) < 0.15).astype(np.uint8)
-        lo, hi = np.array([1, 0, 2]), np.array([9, 7, 7])
-        a_vel, a_valid = vel.copy(), valid.copy()
-        b_vel, b_valid = vel.copy(), valid.copy()
-        boundary.extrapolate(a_vel, a_valid, axis, lo, hi, 3)
-        boundary.extrapolate_fast(b_vel, b_valid, axis, lo, hi, 3)
-        np.testing.assert_array_equal(b_vel, a_vel)
-        np.testing.assert_array_equal(b_valid, a_valid)
+        scattered = (rng.random(shape) < 0.15).astype(np.uint8)
+        blob = np.zeros(shape, np.uint8)  # known faces in one corner: far rows are skipped
+        blob[1:3, 0:2, 2:4] = 1
+        for valid in (scattered, blob):
+            lo, hi = np.array([1, 0, 2]), np.array([9, 7, 7])
+            a_vel, a_valid = vel.copy(), valid.copy()
+            b_vel, b_valid = vel.copy(), valid.copy()
+            boundary.extrapolate(a_vel, a_valid, axis, lo, hi, 3)
+            boundary.extrapolate_fast(b_vel, b_valid, axis, lo, hi, 3)
+            np.testing.assert_array_equal(b_vel, a_vel)
+            np.testing.assert_array_equal(b_valid, a_valid)
 
 
 def test_box_difference_is_exact():
@@ -163,3 +166,22 @@ def test_fast_frames_equal_reference_frames(scene, res, frames):
         assert a["solver_iters"] == b["solver_iters"]
         assert abs(a["volume_ratio"] - b["volume_ratio"]) < 1e-9
         assert abs(a["kinetic_energy"] - b["kinetic_energy"]) <= 1e-9 * max(1.0, a["kinetic_energy"])
+
+
+def test_parallel_counting_order_is_the_serial_one():
+    rng = np.random.default_rng(13)
+    shape, dx = (14, 9, 6), 0.1
+    pos = rng.random((5000, 3)) * np.array(shape) * dx
+    key = np.empty(len(pos), np.int64)
+    transfer.cell_keys(pos, dx, np.array(shape, np.int64), key)
+    lo, hi = np.array([0, 0, 0], np.int64), np.array(shape, np.int64)
+    bshape = hi - lo
+    ncell = int(np.prod(bshape))
+    want_start, want = np.zeros(ncell + 1, np.int64), np.empty(len(pos), np.int32)
+    transfer._counting_order(key, lo, bshape, want_start, want)
+    for T in (1, 2, 3):
+        start, order = np.zeros(ncell + 1, np.int64), np.empty(len(pos), np.int32)
+        transfer._counting_order_threads(key, lo, bshape, start, order,
+                                         np.empty((T, ncell), np.int64))
+        np.testing.assert_array_equal(start, want_start)
+        np.testing.assert_array_equal(order, want)

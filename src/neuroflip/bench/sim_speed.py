@@ -14,7 +14,8 @@ from omegaconf import DictConfig
 
 from neuroflip.bench.peers import compare_peers, speedups
 from neuroflip.bench.report import target
-from neuroflip.bench.timing import measure_run
+from neuroflip.pipeline.config import with_sim
+from neuroflip.bench.timing import measure_run, stage_unit_costs
 
 
 def bench_sim(cfg: DictConfig, run_dir: Path) -> dict:
@@ -29,6 +30,11 @@ def bench_sim(cfg: DictConfig, run_dir: Path) -> dict:
         for t in cfg.thread_counts:
             if t != threads_max:
                 by_threads[t], _ = measure_run(cfg, R, t, cfg.warmup_frames, cfg.frames)
+        if cfg.get("compare_kernels") and main["kernels"] != "reference":
+            c = with_sim(cfg, {"kernels": "reference"})
+            ref, _ = measure_run(c, R, threads_max, cfg.warmup_frames, cfg.frames)
+            main["reference_non_pressure_ms"] = ref["non_pressure_ms"]
+            main["reference_stage_ms"] = ref["stage_ms"]
         numba.set_num_threads(threads_max)
         peers = compare_peers(systems, float(cfg.solver.tol), int(cfg.peer_repeats))
         t1 = min(cfg.thread_counts)
@@ -39,6 +45,7 @@ def bench_sim(cfg: DictConfig, run_dir: Path) -> dict:
                             for t, v in by_threads.items()}
         entry["particle_speedup"] = (by_threads[t1]["particle_stages_ms"]
                                      / main["particle_stages_ms"]) if t1 != threads_max else 1.0
+        entry["unit_costs_ns"] = {k: v[0] for k, v in stage_unit_costs(main).items()}
         entry["peers"] = peers
         if peers:
             entry.update(speedups(peers))
@@ -71,6 +78,11 @@ def print_entry(R, e, tmax, t1):
           "  ".join(f"{k} {v:.2f}" for k, v in st.items()))
     print(f"   non-pressure stages {e['non_pressure_ms']:.2f} ms vs PCG solve "
           f"{e['solve_ms']:.2f} ms  ->  ratio {e['non_pressure_over_solve']:.2f}")
+    if "reference_non_pressure_ms" in e:
+        print(f"   the reference kernels (sim.kernels=reference), same run: non-pressure "
+              f"{e['reference_non_pressure_ms']:.2f} ms  ->  fast path "
+              f"{e['reference_non_pressure_ms'] / e['non_pressure_ms']:.2f}x faster; by stage: "
+              + "  ".join(f"{k} {v:.2f}" for k, v in e["reference_stage_ms"].items()))
     for p in e["peers"]:
         print(f"   system n={p['unknowns']}: ours {p['ours_ms']:.2f} ms ({p['ours_iters']} it, "
               f"res {p['ours_residual']:.1e}) | scipy CG {p['scipy_cg_ms']:.2f} ms "
@@ -79,7 +91,13 @@ def print_entry(R, e, tmax, t1):
     if e["peers"]:
         print(f"   MIC(0)-PCG speedup: {e['speedup_vs_scipy_cg']:.2f}x vs scipy CG, "
               f"{e['speedup_vs_pyamg']:.2f}x vs pyamg")
+    print("   ns per particle-substep (particle stages) / per active-box cell-substep "
+          f"({e['box_cells']} cells): " + "  ".join(
+              f"{k} {ns:.1f}/{u}" for k, (ns, u) in stage_unit_costs(e).items()))
     if t1 != tmax:
+        one = e["threads"][str(t1)]["stage_ms"]
+        print(f"   {t1} -> {tmax} thread scaling by stage: " + "  ".join(
+            f"{k} {one[k] / v:.2f}x" for k, v in st.items() if k in one and v > 0))
         print(f"   particle stages {e['threads'][str(t1)]['particle_stages_ms']:.2f} ms "
               f"({t1} thread) vs {e['particle_stages_ms']:.2f} ms ({tmax}) -> "
               f"{e['particle_speedup']:.2f}x")

@@ -7,6 +7,7 @@ import statistics
 import time
 
 import numba
+import numpy as np
 from omegaconf import OmegaConf
 
 from neuroflip.pipeline.config import build_simulation
@@ -38,11 +39,12 @@ def measure_run(cfg, resolution, threads, warmup, frames, keep_systems=0):
     sim = build_simulation(c)
     for _ in range(warmup):
         sim.advance_frame()
-    per_frame, rows, systems = [], [], []
+    per_frame, rows, systems, box = [], [], [], []
     every = max(1, frames // max(keep_systems, 1))
     for f in range(frames):
         before = dict(sim.stage_ms)
         rows.append(sim.advance_frame())
+        box.append(int(np.prod(np.maximum(sim.hi - sim.lo, 0))))
         per_frame.append({k: v - before.get(k, 0.0) for k, v in sim.stage_ms.items()})
         if keep_systems and f % every == 0 and len(systems) < keep_systems:
             systems.append(sim.last_system.detached())
@@ -60,5 +62,23 @@ def measure_run(cfg, resolution, threads, warmup, frames, keep_systems=0):
         "fluid_cells": int(median([r["fluid_cells"] for r in rows])),
         "pcg_iters_per_frame": median([r["solver_iters"] for r in rows]),
         "substeps_per_frame": median([r["substeps"] for r in rows]),
+        "box_cells": int(median(box)),
         "grid": list(sim.grid.shape),
+        "kernels": sim.params.kernels,
     }, systems
+
+
+def stage_unit_costs(entry):
+    """ns per particle-substep for the particle stages, per FLUID cell-substep for the
+    solve, per active-box cell-substep for the others: {stage: (ns, unit)} from a
+    measure_run entry."""
+    subs = max(entry["substeps_per_frame"], 1)
+    out = {}
+    for k, ms in entry["stage_ms"].items():
+        if k == "solve":
+            out[k] = (ms * 1e6 / (max(entry["fluid_cells"], 1) * subs), "FLUID cell")
+        elif k in PARTICLE_STAGES:
+            out[k] = (ms * 1e6 / (max(entry["particles"], 1) * subs), "particle")
+        else:
+            out[k] = (ms * 1e6 / (max(entry["box_cells"], 1) * subs), "cell")
+    return out

@@ -1,5 +1,6 @@
 """Cell marking, body forces, solid face velocities and velocity extrapolation."""
 
+import numpy as np
 from numba import njit, prange
 
 from neuroflip.sim.grid import AIR, FLUID, SOLID
@@ -153,15 +154,58 @@ def extrapolate(vel, valid, axis, lo, hi, layers):
 
 
 @njit(parallel=True, cache=True)
+def _candidate_rows(valid, i0, i1, j0, j1, k0, k1, layers, clo, chi):
+    """Per (i, j) row of the box, the k-range [clo, chi) that extrapolation can reach:
+    a face filled in layer L <= layers has a known face within city-block distance L,
+    so within [kmin - layers, kmax + layers] of the known faces of the rows within
+    |di| + |dj| <= layers. Rows far from every known face get an empty range."""
+    ni, nj = i1 - i0, j1 - j0
+    kmin = np.empty((ni, nj), np.int64)
+    kmax = np.empty((ni, nj), np.int64)
+    for a in prange(ni):
+        for b in range(nj):
+            lo_ = k1
+            hi_ = k0 - 1
+            for k in range(k0, k1):
+                if valid[i0 + a, j0 + b, k] != 0:
+                    if k < lo_:
+                        lo_ = k
+                    hi_ = k
+            kmin[a, b] = lo_
+            kmax[a, b] = hi_
+    for a in prange(ni):
+        for b in range(nj):
+            lo_ = k1
+            hi_ = k0 - 1
+            for da in range(-layers, layers + 1):
+                aa = a + da
+                if aa < 0 or aa >= ni:
+                    continue
+                r = layers - abs(da)
+                for db in range(-r, r + 1):
+                    bb = b + db
+                    if bb < 0 or bb >= nj or kmax[aa, bb] < kmin[aa, bb]:
+                        continue
+                    lo_ = min(lo_, kmin[aa, bb])
+                    hi_ = max(hi_, kmax[aa, bb])
+            clo[a, b] = max(k0, lo_ - layers)
+            chi[a, b] = min(k1, hi_ + layers + 1) if hi_ >= lo_ else clo[a, b]
+
+
+@njit(parallel=True, cache=True)
 def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers):
     """All layers of ``extrapolate`` in one call: a face filled in layer L is marked L + 1
     and read from layer L + 1 on, so no pass is needed to promote the marks (the same
-    values as layer-by-layer: within a layer, only faces known before it are read)."""
+    values as layer-by-layer: within a layer, only faces known before it are read).
+    Each row is visited only over the k-range extrapolation can reach (_candidate_rows)."""
     nx, ny, nz = vel.shape
+    clo = np.empty((i1 - i0, j1 - j0), np.int64)
+    chi = np.empty((i1 - i0, j1 - j0), np.int64)
+    _candidate_rows(valid, i0, i1, j0, j1, k0, k1, layers, clo, chi)
     for layer in range(1, layers + 1):
         for i in prange(i0, i1):
             for j in range(j0, j1):
-                for k in range(k0, k1):
+                for k in range(clo[i - i0, j - j0], chi[i - i0, j - j0]):
                     if valid[i, j, k] != 0:
                         continue
                     s = 0.0

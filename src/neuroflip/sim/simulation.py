@@ -21,6 +21,11 @@ PARTICLE_STAGES = ("p2g", "g2p", "advect", "g2p_advect")
 
 RECORD_FIELDS = frozenset({"p_prev", "phi", "u_star", "u_prev"})
 
+# the fast path reorders the particle arrays by cell every this many steps (between
+# reorders particles move less than a cell a step, so the arrays stay nearly sorted and
+# P2G reads them through the sort's order)
+REORDER_EVERY = 4
+
 
 def cell_centred_box(u, v, w, lo, hi, scale):
     """(3, bx, by, bz) face-averaged velocity over the box [lo, hi), times scale
@@ -84,6 +89,7 @@ class Simulation:
         transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64), self._key)
         self._bounds = None
         self._spare = None
+        self.reorder_every = REORDER_EVERY
         self.last_system = None
         self.snapshot_live = False  # keep copies of each system's live grids (benches)
         self.last_result = None
@@ -144,7 +150,11 @@ class Simulation:
             transfer.p2g(self.pos, self.vel, self.dx, self.grid.shape, self.lo, self.hi, out)
             return
         start, order = transfer.cell_order(self._key, self.lo, self.hi)
-        # keep the arrays in cell order, so that every particle loop reads the grid in order
+        if self.steps % self.reorder_every:  # splat through the order; the arrays stay nearly sorted
+            transfer.p2g_ordered(self.pos, self.vel, start, order, self.dx, self.grid.shape,
+                                 self.lo, self.hi, out)
+            return
+        # put the arrays in cell order, so that every particle loop reads the grid in order
         if self._spare is None or self._spare[0].shape != self.pos.shape:
             self._spare = (np.empty_like(self.pos), np.empty_like(self.vel),
                            np.empty_like(self._key))

@@ -209,6 +209,51 @@ def _counting_order(key, lo, bshape, start, order):
 
 
 @njit(parallel=True, cache=True)
+def _counting_order_threads(key, lo, bshape, start, order, hist):
+    """``_counting_order`` on T = hist.shape[0] threads, the same (stable) result: thread t
+    counts its slice of particles into hist[t]; a cell's slots go to the threads in
+    order, each taking its particles in storage order."""
+    T, ncell = hist.shape
+    n = key.shape[0]
+    mask = (np.int64(1) << 21) - 1
+    by, bz = bshape[1], bshape[2]
+    local = np.empty(n, np.int32)
+    for t in prange(T):
+        for c in range(ncell):
+            hist[t, c] = 0
+        for p in range((t * n) // T, ((t + 1) * n) // T):
+            g = key[p]
+            c = (((g >> 42) - lo[0]) * by + (((g >> 21) & mask) - lo[1])) * bz + \
+                ((g & mask) - lo[2])
+            local[p] = c
+            hist[t, c] += 1
+    # cell totals -> start, in T blocks of cells: block sums, their prefix, then each block
+    block = np.zeros(T + 1, np.int64)
+    for t in prange(T):
+        acc = 0
+        for c in range((t * ncell) // T, ((t + 1) * ncell) // T):
+            for u in range(T):
+                acc += hist[u, c]
+        block[t + 1] = acc
+    for t in range(T):
+        block[t + 1] += block[t]
+    for t in prange(T):
+        acc = block[t]
+        for c in range((t * ncell) // T, ((t + 1) * ncell) // T):
+            start[c] = acc
+            for u in range(T):  # hist becomes each thread's first slot in the cell
+                h = hist[u, c]
+                hist[u, c] = acc
+                acc += h
+    start[ncell] = n
+    for t in prange(T):
+        for p in range((t * n) // T, ((t + 1) * n) // T):
+            c = local[p]
+            order[hist[t, c]] = p
+            hist[t, c] += 1
+
+
+@njit(parallel=True, cache=True)
 def gather_rows(src, order, out):
     """out[q] = src[order[q]] for (n, 3) rows."""
     for q in prange(order.shape[0]):
@@ -224,15 +269,23 @@ def gather_keys(src, order, out):
         out[q] = src[order[q]]
 
 
+PARALLEL_SORT_CELLS = 1 << 24  # threads x box cells above which cell_order counts serially
+
+
 def cell_order(key, lo, hi):
     """(start, order): the particles of box cell c (i-major) are order[start[c]:start[c+1]],
     in their storage order (a stable counting sort of ``key``, from ``cell_keys``, over the
     box [lo, hi), which must hold every particle)."""
     lo = np.asarray(lo, np.int64)
     bshape = np.maximum(np.asarray(hi, np.int64) - lo, 0)
-    start = np.zeros(int(np.prod(bshape)) + 1, np.int64)
+    ncell = int(np.prod(bshape))
+    start = np.zeros(ncell + 1, np.int64)
     order = np.empty(key.shape[0], np.int32)
-    _counting_order(key, lo, bshape, start, order)
+    T = numba.get_num_threads()
+    if T > 1 and T * ncell <= PARALLEL_SORT_CELLS and key.shape[0] >= 4 * ncell // 8:
+        _counting_order_threads(key, lo, bshape, start, order, np.empty((T, ncell), np.int64))
+    else:  # one count array per thread would cost more than the particles
+        _counting_order(key, lo, bshape, start, order)
     return start, order
 
 
