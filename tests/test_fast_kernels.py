@@ -17,9 +17,10 @@ def _box(rng, shape):
 
 
 @pytest.mark.parametrize("trial", range(12))
-def test_level_set_fast_equals_reference(trial):
+def test_level_set_fast_equals_reference(trial, monkeypatch):
     """Band-limited, locking, pipelined sweeps give the reference's distances exactly,
     for any thread count (the dependency graph of every sweep is kept)."""
+    monkeypatch.setattr(levelset, "SERIAL_SWEEP_CELLS", 0 if trial % 4 else 10 ** 9)
     rng = np.random.default_rng(trial)
     shape = tuple(int(x) for x in rng.integers(3, 26, 3))
     ind = rng.normal(size=shape) * rng.uniform(0.3, 3) + rng.uniform(-1, 1)

@@ -160,6 +160,7 @@ def signed_distance(indicator, lo, hi, band, keep_outside=False):
 #   dependency graph along diagonal planes instead).
 
 SWEEP_BLOCK = 8  # i-planes per pipeline stage (a parallel launch costs ~2 us here)
+SERIAL_SWEEP_CELLS = 32768  # smaller boxes sweep on one thread (the launches cost more)
 
 
 @njit(parallel=True, cache=True)
@@ -261,6 +262,17 @@ def _row_ranges(state, far, reach, rlo, rhi):
             rhi[i, j] = b
 
 
+@njit(inline="always", cache=True)
+def _mark_neighbours(dirty, i, j, k):
+    """Flag the six neighbours of box cell (i, j, k) in the padded ``dirty`` array."""
+    dirty[i, j + 1, k + 1] = 1
+    dirty[i + 2, j + 1, k + 1] = 1
+    dirty[i + 1, j, k + 1] = 1
+    dirty[i + 1, j + 2, k + 1] = 1
+    dirty[i + 1, j + 1, k] = 1
+    dirty[i + 1, j + 1, k + 2] = 1
+
+
 @njit(cache=True)
 def _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, ka, kb, sk, big):
     """One sweep's updates over the planes [ia, ib) (step si), every row j (step sj), and
@@ -287,12 +299,7 @@ def _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, ka, kb, sk, big):
                 if d < dist[i + 1, j + 1, k + 1]:
                     dist[i + 1, j + 1, k + 1] = min(d, big)
                     # only a changed value can change a neighbour's next update
-                    dirty[i, j + 1, k + 1] = 1
-                    dirty[i + 2, j + 1, k + 1] = 1
-                    dirty[i + 1, j, k + 1] = 1
-                    dirty[i + 1, j + 2, k + 1] = 1
-                    dirty[i + 1, j + 1, k] = 1
-                    dirty[i + 1, j + 1, k + 2] = 1
+                    _mark_neighbours(dirty, i, j, k)
 
 
 @njit(parallel=True, cache=True)
@@ -303,12 +310,7 @@ def _mark_seed_neighbours(state, dirty):
         for j in range(by):
             for k in range(bz):
                 if state[i, j, k] == 1:
-                    dirty[i, j + 1, k + 1] = 1
-                    dirty[i + 2, j + 1, k + 1] = 1
-                    dirty[i + 1, j, k + 1] = 1
-                    dirty[i + 1, j + 2, k + 1] = 1
-                    dirty[i + 1, j + 1, k] = 1
-                    dirty[i + 1, j + 1, k + 2] = 1
+                    _mark_neighbours(dirty, i, j, k)
 
 
 @njit(parallel=True, cache=True)
@@ -335,6 +337,18 @@ def _sweep_pipelined(dist, state, dirty, rlo, rhi, band, kcuts, block):
                 chunk = np.int64(t) if sk > 0 else np.int64(T - 1) - np.int64(t)
                 _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, kcuts[chunk],
                             kcuts[chunk + 1], sk, band)
+
+
+@njit(cache=True)
+def _sweep_serial(dist, state, dirty, rlo, rhi, band):
+    """The eight sweeps on one thread (small boxes: no parallel launches)."""
+    bx, bz = state.shape[0], state.shape[2]
+    for d in range(8):
+        si = 1 if d & 4 == 0 else -1
+        sj = 1 if d & 2 == 0 else -1
+        sk = 1 if d & 1 == 0 else -1
+        ia, ib = (0, bx) if si > 0 else (bx - 1, -1)
+        _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, 0, bz, sk, band)
 
 
 def _balanced_cuts(state, T):
@@ -378,8 +392,11 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None):
     _row_ranges(state, far, int(np.ceil(float(band) * np.sqrt(3.0))), rlo, rhi)
     dirty = np.zeros(dist.shape, np.uint8)
     _mark_seed_neighbours(state, dirty)
-    _sweep_pipelined(dist, state, dirty, rlo, rhi, float(band), _balanced_cuts(state, T),
-                     SWEEP_BLOCK)
+    if T == 1 or state.size < SERIAL_SWEEP_CELLS:
+        _sweep_serial(dist, state, dirty, rlo, rhi, float(band))
+    else:
+        _sweep_pipelined(dist, state, dirty, rlo, rhi, float(band), _balanced_cuts(state, T),
+                         SWEEP_BLOCK)
     _write_signed(phi, np.asarray(lo, np.int64), ind, dist)
     return phi
 

@@ -4,7 +4,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from neuroflip.sim.interp import cell_key, gradient, sample, sample_pair, sample_velocity
+from neuroflip.sim.interp import cell_key, gradient, sample, sample_velocity
+from neuroflip.sim.transfer import flip_update
 
 
 def seed_particles(liquid_mask_fn, solid, dx, rng, jitter=1.0, surface_band=0.0):
@@ -58,6 +59,24 @@ def _keep_inside(x, lo, hi, open_lo, open_hi):
     return x, False
 
 
+@njit(inline="always", cache=True)
+def _midpoint_step(pos, gone, p, u, v, w, x, y, z, a, b, c, dt, inv_dx, eps, extent, open_mask):
+    """Particle p from (x, y, z) with velocity (a, b, c) there: the RK2 midpoint step,
+    walls clamped, ``gone`` set past an open side; returns the new position."""
+    a, b, c = sample_velocity(u, v, w, x + 0.5 * dt * a, y + 0.5 * dt * b, z + 0.5 * dt * c,
+                              inv_dx)
+    out = False
+    nxp, o = _keep_inside(x + dt * a, eps, extent[0] - eps, open_mask[0], open_mask[1])
+    out |= o
+    nyp, o = _keep_inside(y + dt * b, eps, extent[1] - eps, open_mask[2], open_mask[3])
+    out |= o
+    nzp, o = _keep_inside(z + dt * c, eps, extent[2] - eps, open_mask[4], open_mask[5])
+    out |= o
+    pos[p, 0], pos[p, 1], pos[p, 2] = nxp, nyp, nzp
+    gone[p] = out
+    return nxp, nyp, nzp
+
+
 @njit(parallel=True, cache=True)
 def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
     """Midpoint (RK2) advection through the grid velocity; walls clamp, open sides flag ``gone``."""
@@ -66,17 +85,8 @@ def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
     for p in prange(pos.shape[0]):
         x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
         a, b, c = sample_velocity(u, v, w, x, y, z, inv_dx)
-        xm, ym, zm = x + 0.5 * dt * a, y + 0.5 * dt * b, z + 0.5 * dt * c
-        a, b, c = sample_velocity(u, v, w, xm, ym, zm, inv_dx)
-        out = False
-        nxp, o = _keep_inside(x + dt * a, eps, extent[0] - eps, open_mask[0], open_mask[1])
-        out |= o
-        nyp, o = _keep_inside(y + dt * b, eps, extent[1] - eps, open_mask[2], open_mask[3])
-        out |= o
-        nzp, o = _keep_inside(z + dt * c, eps, extent[2] - eps, open_mask[4], open_mask[5])
-        out |= o
-        pos[p, 0], pos[p, 1], pos[p, 2] = nxp, nyp, nzp
-        gone[p] = out
+        _midpoint_step(pos, gone, p, u, v, w, x, y, z, a, b, c, dt, inv_dx, eps, extent,
+                       open_mask)
 
 
 @njit(parallel=True, cache=True)
@@ -98,23 +108,9 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
             bounds[t, 1, a] = -np.inf
         for p in range((t * n) // T, ((t + 1) * n) // T):
             x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
-            pu, ou = sample_pair(u, u_old, x, y, z, inv_dx, 0.0, 0.5, 0.5)
-            pv, ov = sample_pair(v, v_old, x, y, z, inv_dx, 0.5, 0.0, 0.5)
-            pw, ow = sample_pair(w, w_old, x, y, z, inv_dx, 0.5, 0.5, 0.0)
-            vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
-            vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
-            vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
-            xm, ym, zm = x + 0.5 * dt * pu, y + 0.5 * dt * pv, z + 0.5 * dt * pw
-            a, b, c = sample_velocity(u, v, w, xm, ym, zm, inv_dx)
-            out = False
-            nxp, o = _keep_inside(x + dt * a, eps, extent[0] - eps, open_mask[0], open_mask[1])
-            out |= o
-            nyp, o = _keep_inside(y + dt * b, eps, extent[1] - eps, open_mask[2], open_mask[3])
-            out |= o
-            nzp, o = _keep_inside(z + dt * c, eps, extent[2] - eps, open_mask[4], open_mask[5])
-            out |= o
-            pos[p, 0], pos[p, 1], pos[p, 2] = nxp, nyp, nzp
-            gone[p] = out
+            pu, pv, pw = flip_update(vel, p, u, v, w, u_old, v_old, w_old, x, y, z, inv_dx, r)
+            nxp, nyp, nzp = _midpoint_step(pos, gone, p, u, v, w, x, y, z, pu, pv, pw, dt,
+                                           inv_dx, eps, extent, open_mask)
             key[p] = cell_key(nxp, nyp, nzp, inv_dx, shape[0], shape[1], shape[2])
             if nxp < bounds[t, 0, 0]:
                 bounds[t, 0, 0] = nxp

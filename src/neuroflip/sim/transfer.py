@@ -457,6 +457,19 @@ def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125):
                 out, pmass)
 
 
+@njit(inline="always", cache=True)
+def flip_update(vel, p, u, v, w, u_old, v_old, w_old, x, y, z, inv_dx, r):
+    """Particle p's PIC/FLIP velocity from the grids at (x, y, z); returns the PIC value
+    (u, v, w sampled there)."""
+    pu, ou = sample_pair(u, u_old, x, y, z, inv_dx, 0.0, 0.5, 0.5)
+    pv, ov = sample_pair(v, v_old, x, y, z, inv_dx, 0.5, 0.0, 0.5)
+    pw, ow = sample_pair(w, w_old, x, y, z, inv_dx, 0.5, 0.5, 0.0)
+    vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
+    vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
+    vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
+    return pu, pv, pw
+
+
 @njit(parallel=True, cache=True)
 def g2p_fused(pos, vel, u, v, w, u_old, v_old, w_old, dx, flip_ratio):
     """``g2p`` with du = u - u_old sampled as sample(u) - sample(u_old) (the same value up
@@ -464,10 +477,5 @@ def g2p_fused(pos, vel, u, v, w, u_old, v_old, w_old, dx, flip_ratio):
     inv_dx = 1.0 / dx
     r = flip_ratio
     for p in prange(pos.shape[0]):
-        x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
-        pu, ou = sample_pair(u, u_old, x, y, z, inv_dx, 0.0, 0.5, 0.5)
-        pv, ov = sample_pair(v, v_old, x, y, z, inv_dx, 0.5, 0.0, 0.5)
-        pw, ow = sample_pair(w, w_old, x, y, z, inv_dx, 0.5, 0.5, 0.0)
-        vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
-        vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
-        vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
+        flip_update(vel, p, u, v, w, u_old, v_old, w_old, pos[p, 0], pos[p, 1], pos[p, 2],
+                    inv_dx, r)
