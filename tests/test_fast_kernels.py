@@ -166,7 +166,8 @@ def test_fast_frames_equal_reference_frames(scene, res, frames):
         assert a["particles"] == b["particles"]
         assert a["solver_iters"] == b["solver_iters"]
         assert abs(a["volume_ratio"] - b["volume_ratio"]) < 1e-9
-        assert abs(a["kinetic_energy"] - b["kinetic_energy"]) <= 1e-9 * max(1.0, a["kinetic_energy"])
+        ke = a["kinetic_energy"]
+        assert abs(ke - b["kinetic_energy"]) <= 1e-9 * max(1.0, ke)
 
 
 def test_parallel_counting_order_is_the_serial_one():

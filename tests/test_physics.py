@@ -2,10 +2,13 @@
 import numpy as np
 import pytest
 
-from neuroflip.bench.free_surface import (end_difference, linear_period, rest_measures,
-                                          zero_crossings)
+from neuroflip.bench.free_surface import (
+    end_difference,
+    linear_period,
+    rest_measures,
+    zero_crossings,
+)
 from neuroflip.pipeline.config import build_simulation
-from neuroflip.sim.grid import FLUID
 
 
 @pytest.mark.parametrize("condition", ["ghost", "cell"])

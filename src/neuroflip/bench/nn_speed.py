@@ -46,9 +46,9 @@ def mlp_flops_per_cell(module) -> int:
 
 
 def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
-    from neuroflip.learn.nn_solver import NNSolver
-
     import torch
+
+    from neuroflip.learn.nn_solver import NNSolver
 
     s = cfg.nn_speed
     numba.set_num_threads(max(cfg.thread_counts))
@@ -120,7 +120,6 @@ def whole_step(cfg, ncfg, R):
     """Median ms per frame of the whole step with the config's PCG and with the network,
     the same scene and frames (after the network's PCG warm-up)."""
     from neuroflip.bench.timing import measure_run
-
     from neuroflip.sim.errors import SimulationError
 
     warm = int(ncfg.get("warmup_frames", 8)) + 2

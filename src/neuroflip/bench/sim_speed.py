@@ -14,8 +14,8 @@ from omegaconf import DictConfig
 
 from neuroflip.bench.peers import compare_peers, speedups
 from neuroflip.bench.report import target
-from neuroflip.pipeline.config import with_sim
 from neuroflip.bench.timing import measure_run, stage_unit_costs
+from neuroflip.pipeline.config import with_sim
 
 
 def bench_sim(cfg: DictConfig, run_dir: Path) -> dict:

@@ -26,8 +26,13 @@ from omegaconf import OmegaConf
 
 from neuroflip.bench.stress_report import plot_tank, write_table
 from neuroflip.io.runs import copy_outputs
-from neuroflip.pipeline.config import (build_simulation, solver_conf, solver_from_config,
-                                       with_scene, with_sim)
+from neuroflip.pipeline.config import (
+    build_simulation,
+    solver_conf,
+    solver_from_config,
+    with_scene,
+    with_sim,
+)
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.families import FAMILIES, make_scene
 from neuroflip.sim.particles import max_speed

@@ -90,6 +90,7 @@ class Simulation:
         self._bounds = None
         self._spare = None
         self.reorder_every = REORDER_EVERY
+        self._splat = transfer.SplatBuffers()
         self.last_system = None
         self.snapshot_live = False  # keep copies of each system's live grids (benches)
         self.last_result = None
@@ -150,9 +151,9 @@ class Simulation:
             transfer.p2g(self.pos, self.vel, self.dx, self.grid.shape, self.lo, self.hi, out)
             return
         start, order = transfer.cell_order(self._key, self.lo, self.hi)
-        if self.steps % self.reorder_every:  # splat through the order; the arrays stay nearly sorted
+        if self.steps % self.reorder_every:  # through the order: the arrays stay nearly sorted
             transfer.p2g_ordered(self.pos, self.vel, start, order, self.dx, self.grid.shape,
-                                 self.lo, self.hi, out)
+                                 self.lo, self.hi, out, buffers=self._splat)
             return
         # put the arrays in cell order, so that every particle loop reads the grid in order
         if self._spare is None or self._spare[0].shape != self.pos.shape:
@@ -165,7 +166,7 @@ class Simulation:
         self._spare = (self.pos, self.vel, self._key)
         self.pos, self.vel, self._key = pos, vel, key
         transfer.p2g_sorted(self.pos, self.vel, start, self.dx, self.grid.shape, self.lo,
-                            self.hi, out)
+                            self.hi, out, buffers=self._splat)
 
     def _mark_cells(self):
         if self.fast:

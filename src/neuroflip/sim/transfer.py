@@ -365,7 +365,7 @@ def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu,
     then odd ones; bu/bv/bw: flat interleaved face buffers of the box, dens/cnt: box cells."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     o0, o1, o2 = lo[0], lo[1], lo[2]
-    bx, by, bz = bshape[0], bshape[1], bshape[2]
+    by, bz = bshape[1], bshape[2]
     plane = by * bz
     nch = edges.shape[0] - 1
     for colour in range(2):
@@ -415,6 +415,8 @@ def _reduce_interleaved(buf, out, valid, lo):
                 else:
                     out[lo[0] + i, lo[1] + j, lo[2] + k] = 0.0
                     valid[lo[0] + i, lo[1] + j, lo[2] + k] = 0
+                buf[i, j, k, 0] = 0.0  # zeroed for the next step's splat
+                buf[i, j, k, 1] = 0.0
 
 
 @njit(parallel=True, cache=True)
@@ -425,22 +427,38 @@ def _copy_cells(dens, cnt, out_dens, out_cnt, lo):
             for k in range(bz):
                 out_dens[lo[0] + i, lo[1] + j, lo[2] + k] = dens[i, j, k]
                 out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = cnt[i, j, k]
+                dens[i, j, k] = 0.0
+                cnt[i, j, k] = 0
 
 
-def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125):
+class SplatBuffers:
+    """The box buffers of ``p2g_ordered``, kept from step to step: the reduction leaves
+    them zeroed, so a step whose box has the shape of the last one's needs no new
+    (zeroed) memory."""
+
+    def __init__(self):
+        self.shape, self.arrays = None, None
+
+    def get(self, bx, by, bz):
+        if self.shape != (bx, by, bz):
+            self.shape = (bx, by, bz)
+            self.arrays = (np.zeros((bx + 1, by, bz, 2)), np.zeros((bx, by + 1, bz, 2)),
+                           np.zeros((bx, by, bz + 1, 2)), np.zeros((bx, by, bz)),
+                           np.zeros((bx, by, bz), np.int32))
+        return self.arrays
+
+
+def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buffers=None):
     """``p2g`` through a cell order (``cell_order``): the same fields (the sums taken in
     cell order), one set of box buffers splatted slab-chunk by slab-chunk in two colours,
-    each face's weight and weighted velocity side by side in memory."""
+    each face's weight and weighted velocity side by side in memory. ``buffers``
+    (a SplatBuffers) keeps them for the next call."""
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
     if np.any(hi <= lo):
         return
     bx, by, bz = (int(x) for x in hi - lo)
-    bu = np.zeros((bx + 1, by, bz, 2))
-    bv = np.zeros((bx, by + 1, bz, 2))
-    bw = np.zeros((bx, by, bz + 1, 2))
-    dens = np.zeros((bx, by, bz))
-    cnt = np.zeros((bx, by, bz), np.int32)
+    bu, bv, bw, dens, cnt = (buffers or SplatBuffers()).get(bx, by, bz)
     edges = slab_chunks(start, hi - lo, 8 * numba.get_num_threads())
     _splat_ordered(pos, vel, order, 1.0 / dx, np.asarray(shape, np.int64), lo, hi - lo, start,
                    edges, bu.reshape(-1), bv.reshape(-1), bw.reshape(-1), dens, cnt, pmass)
@@ -451,10 +469,10 @@ def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125):
     _copy_cells(dens, cnt, density, count, lo)
 
 
-def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125):
+def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125, buffers=None):
     """``p2g`` for particles already in cell order (``sort_by_cell``)."""
     p2g_ordered(pos, vel, start, np.arange(pos.shape[0], dtype=np.int32), dx, shape, lo, hi,
-                out, pmass)
+                out, pmass, buffers)
 
 
 @njit(inline="always", cache=True)
