@@ -215,13 +215,26 @@ def test_live_features_equal_the_frame_record_features(compose_sim_cfg, variant)
     assert sim.last_system.live is None  # the grids are the step's own
 
 
-def test_folded_forward_equals_the_module():
+@pytest.mark.parametrize("activation", ["relu", "linear", "tanh"])
+def test_folded_forward_equals_the_module(activation):
+    """The normalisation folded into the first layer and p_scale into the last give the
+    module's output (fp32, any block size); bf16 (fused oneDNN layers where the CPU has
+    it) stays within 2%."""
     from neuroflip.learn.inference import FoldedMLP
+    from neuroflip.learn.model import PressureMLP
 
-    module = load_pressure_module(str(DEFAULT_CHECKPOINT))
-    x = torch.randn(5000, module.net.net[0].in_features) * 2
+    torch.manual_seed(0)
+    if activation == "relu":
+        mlp = load_pressure_module(str(DEFAULT_CHECKPOINT)).net
+    else:
+        mlp = PressureMLP(28, activation, feat_mean=torch.randn(28),
+                          feat_std=torch.rand(28) + 0.5, p_scale=3.0).eval()
+    x = torch.randn(5000, 28) * 2
     with torch.inference_mode():
-        want = module(x).double().numpy()
-    for chunk in (700, 16384):
-        got = FoldedMLP(module.net, chunk=chunk)(x.numpy())
-        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5 * np.abs(want).max())
+        want = mlp(x).double().numpy()
+    scale = np.abs(want).max()
+    for chunk in (700, 32768):
+        got = FoldedMLP(mlp, chunk=chunk)(x.numpy())
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5 * scale)
+    got16 = FoldedMLP(mlp, torch.bfloat16, chunk=700)(x.numpy())
+    assert np.abs(got16 - want).max() <= 0.02 * scale

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from neuroflip.learn.features import NEEDS, build_features, build_features_live
+from neuroflip.learn.features import NEEDS, VARIANTS, build_features, build_features_live
 from neuroflip.learn.inference import FoldedMLP
 from neuroflip.learn.model import load_pressure_module
 from neuroflip.sim.errors import ConfigError, SimulationError
@@ -105,8 +105,10 @@ class NNSolver(PressureSolver):
         """float32 (n, dim) features of the system's FLUID cells: from the simulator's
         grids in one pass where the system carries them, else from its crops."""
         if system.live is not None:
-            self._x = build_features_live(self.variant, system, self._x)
-            return self._x[:system.n]
+            if self._x is None or self._x.shape[0] < system.n:  # room to grow by a quarter
+                self._x = np.empty((int(system.n * 1.25) + 1, VARIANTS[self.variant]),
+                                   np.float32)
+            return build_features_live(self.variant, system, self._x)
         fields = system.box_fields()  # the same fields a frame record stores
         missing = [f for f in NEEDS[self.variant] if fields.get(f) is None]
         if missing:

@@ -53,24 +53,34 @@ def ghost_theta(phi_c, phi_n, theta_min):
     return 1.0
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def _number_fluid_cells(flags, lo, hi, index):
-    n = 0
-    for i in range(lo[0], hi[0]):
+    """FLUID cells of the box numbered in (i, j, k) order: their grid coordinates (n, 3)
+    and the box-local index (-1 where not FLUID). Each x-slab counts its cells, a prefix
+    sum gives each slab its first number, and the slabs are numbered in parallel."""
+    bx = max(hi[0] - lo[0], 0)
+    first = np.zeros(bx + 1, np.int64)
+    for a in prange(bx):
+        c = 0
+        for j in range(lo[1], hi[1]):
+            for k in range(lo[2], hi[2]):
+                if flags[lo[0] + a, j, k] == FLUID:
+                    c += 1
+        first[a + 1] = c
+    for a in range(bx):
+        first[a + 1] += first[a]
+    cells = np.empty((first[bx], 3), np.int32)
+    for a in prange(bx):
+        m = first[a]
+        i = lo[0] + a
         for j in range(lo[1], hi[1]):
             for k in range(lo[2], hi[2]):
                 if flags[i, j, k] == FLUID:
-                    index[i - lo[0], j - lo[1], k - lo[2]] = n
-                    n += 1
+                    index[a, j - lo[1], k - lo[2]] = m
+                    cells[m, 0], cells[m, 1], cells[m, 2] = i, j, k
+                    m += 1
                 else:
-                    index[i - lo[0], j - lo[1], k - lo[2]] = -1
-    cells = np.empty((n, 3), np.int32)
-    for i in range(lo[0], hi[0]):
-        for j in range(lo[1], hi[1]):
-            for k in range(lo[2], hi[2]):
-                c = index[i - lo[0], j - lo[1], k - lo[2]]
-                if c >= 0:
-                    cells[c, 0], cells[c, 1], cells[c, 2] = i, j, k
+                    index[a, j - lo[1], k - lo[2]] = -1
     return cells
 
 

@@ -91,6 +91,7 @@ class Simulation:
         self._spare = None
         self.reorder_every = REORDER_EVERY
         self._splat = transfer.SplatBuffers()
+        self._u_old = None
         self.last_system = None
         self.snapshot_live = False  # keep copies of each system's live grids (benches)
         self.last_result = None
@@ -191,6 +192,19 @@ class Simulation:
                 boundary.fluid_face_mask(self.valid[a], a, self.flags, self.lo, self.hi)
             fill = boundary.extrapolate_fast if self.fast else boundary.extrapolate
             fill(self.u[a], self.valid[a], a, self.lo, self.hi, self.layers)
+
+    def _velocity_before_forces(self):
+        """A copy of the face velocities before the forces (FLIP's u_old). The fast path
+        copies the active box's faces only, into arrays kept between steps: every reader
+        (G2P at the particles, the features and u_prev at FLUID cells) lies inside it."""
+        if not self.fast:
+            return [a.copy() for a in self.u]
+        if self._u_old is None:
+            self._u_old = [np.zeros_like(a) for a in self.u]
+        for a in range(3):
+            sl = boundary.box_slices(self.lo, self.hi, a)
+            self._u_old[a][sl] = self.u[a][sl]
+        return self._u_old
 
     def _enforce_boundaries(self):
         for a in range(3):
@@ -322,7 +336,7 @@ class Simulation:
             self._build_level_set()
         with self._timed("extrapolate"):
             self._extrapolate(after_projection=False)
-        u_old = [a.copy() for a in self.u]
+        u_old = self._velocity_before_forces()
         with self._timed("forces"):
             self._apply_forces(dt)
             self._enforce_boundaries()
