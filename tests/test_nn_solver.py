@@ -192,8 +192,8 @@ def test_bf16_forward_where_the_cpu_has_it(compose_sim_cfg):
 @pytest.mark.parametrize("variant", ["beta", "beta1", "beta2"])
 def test_live_features_equal_the_frame_record_features(compose_sim_cfg, variant):
     """The in-the-loop features, read in one pass from the simulator's grids, are the
-    training features of the frame record the same step writes (to float32 rounding),
-    next to obstacles and open sides too."""
+    training features of the frame record the same step writes, bit for bit, next to
+    obstacles and open sides too."""
     from neuroflip.learn.features import build_features, build_features_live
 
     got = {}
@@ -211,7 +211,7 @@ def test_live_features_equal_the_frame_record_features(compose_sim_cfg, variant)
     s = sim.last_system
     want = build_features(variant, s.cells - s.lo.astype(s.cells.dtype), arrays)
     assert got["live"].shape == want.shape and len(want) > 100
-    np.testing.assert_allclose(got["live"], want, rtol=2e-6, atol=1e-7)
+    np.testing.assert_array_equal(got["live"], want)  # bit for bit
     assert sim.last_system.live is None  # the grids are the step's own
 
 

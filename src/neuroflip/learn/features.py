@@ -16,8 +16,9 @@ of cells outside the grid.
 ``build_features_live`` is the in-the-loop path: the same features, read in one pass
 straight from the simulator's own grids (``PoissonSystem.live``: p_prev, phi, flags, the
 face velocities before and after the forces) and the system's d_hat, with nothing
-cropped, cast or cell-centred beforehand; it agrees with ``build_features`` on the
-system's box fields to float32 rounding (tested).
+cropped, cast or cell-centred beforehand; it gives ``build_features``'s values on the
+system's box fields bit for bit (tested): the network in the loop is chaotic enough that
+a difference in the last float32 bit changes a dam break's trajectory after ~20 frames.
 """
 
 from __future__ import annotations
@@ -148,11 +149,14 @@ def _features_live(code, cells, nbr, lo, hi, d_hat, flags, p_prev, phi, u, v, w,
             out[c, 27] = sx
             out[c, 28] = sy
             out[c, 29] = sz
-        else:
-            px = 0.5 * (uo[i + 1, j, k] + uo[i, j, k]) * scale
-            py = 0.5 * (vo[i, j + 1, k] + vo[i, j, k]) * scale
-            pz = 0.5 * (wo[i, j, k + 1] + wo[i, j, k]) * scale
-            out[c, 27] = (sx * sx + sy * sy + sz * sz) - (px * px + py * py + pz * pz)
+        else:  # in float32 from float32 components, exactly as _features on the crops
+            px = np.float32(0.5 * (uo[i + 1, j, k] + uo[i, j, k]) * scale)
+            py = np.float32(0.5 * (vo[i, j + 1, k] + vo[i, j, k]) * scale)
+            pz = np.float32(0.5 * (wo[i, j, k + 1] + wo[i, j, k]) * scale)
+            sx, sy, sz = np.float32(sx), np.float32(sy), np.float32(sz)
+            s2 = sx ** 2 + sy ** 2 + sz ** 2
+            p2 = px ** 2 + py ** 2 + pz ** 2
+            out[c, 27] = s2 - p2
 
 
 def build_features_live(variant, system, out=None):
