@@ -66,10 +66,15 @@ def test_sorted_coloured_p2g_equals_reference():
     transfer.p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, new)
     for a, b in zip(ref, new):
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
-    # the same through a physical sort
+    # the same through a physical sort (the arrays gathered into cell order)
     ps, vs = np.empty_like(pos), np.empty_like(vel)
-    start2 = transfer.sort_by_cell(pos, vel, dx, shape, lo, hi, ps, vs)
+    transfer.gather_rows(pos, order, ps)
+    transfer.gather_rows(vel, order, vs)
+    key2 = np.empty(len(pos), np.int64)
+    transfer.cell_keys(ps, dx, np.array(shape, np.int64), key2)
+    start2, order2 = transfer.cell_order(key2, lo, hi)
     np.testing.assert_array_equal(start2, start)
+    np.testing.assert_array_equal(order2, np.arange(len(pos)))
     again = _outputs(shape)
     transfer.p2g_sorted(ps, vs, start2, dx, shape, lo, hi, again)
     for a, b in zip(ref, again):
@@ -95,9 +100,6 @@ def test_fused_g2p_advect_equals_g2p_then_advect():
     open_mask = np.array([0, 1, 0, 0, 0, 0], np.uint8)  # particles may leave through x+
     p1, v1 = pos.copy(), vel.copy()
     transfer.g2p(p1, v1, *u, *[a - b for a, b in zip(u, u_old)], dx, 0.95)
-    v2 = vel.copy()
-    transfer.g2p_fused(pos.copy(), v2, *u, *u_old, dx, 0.95)
-    np.testing.assert_allclose(v2, v1, rtol=0, atol=1e-12)
     gone1 = np.zeros(len(pos), np.bool_)
     particles.advect(p1, *u, dx, dt, extent, open_mask, gone1)
     p3, v3 = pos.copy(), vel.copy()

@@ -52,6 +52,12 @@ def check_variant(variant):
         raise ValueError(f"features={variant!r}: one of {sorted(VARIANTS)}")
 
 
+@njit(inline="always", cache=True)
+def _neighbour(i, j, k, d):
+    """Neighbour d of cell (i, j, k), in the order i-1, i+1, j-1, j+1, k-1, k+1."""
+    return i + (d == 1) - (d == 0), j + (d == 3) - (d == 2), k + (d == 5) - (d == 4)
+
+
 @njit(parallel=True, cache=True)
 def _features(code, cells, flags, p_prev, div, phi, u_star, u_prev, out):
     nx, ny, nz = flags.shape
@@ -59,9 +65,7 @@ def _features(code, cells, flags, p_prev, div, phi, u_star, u_prev, out):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
         out[c, 0] = p_prev[i, j, k]
         for d in range(6):
-            a = i + (d == 1) - (d == 0)
-            b = j + (d == 3) - (d == 2)
-            e = k + (d == 5) - (d == 4)
+            a, b, e = _neighbour(i, j, k, d)
             inside = 0 <= a < nx and 0 <= b < ny and 0 <= e < nz
             if inside:
                 out[c, 1 + 3 * d] = p_prev[a, b, e]
@@ -122,9 +126,7 @@ def _features_live(code, cells, nbr, lo, hi, d_hat, flags, p_prev, phi, u, v, w,
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
         out[c, 0] = p_prev[i, j, k]
         for d in range(6):
-            a = i + (d == 1) - (d == 0)
-            b = j + (d == 3) - (d == 2)
-            e = k + (d == 5) - (d == 4)
+            a, b, e = _neighbour(i, j, k, d)
             if lo[0] <= a < hi[0] and lo[1] <= b < hi[1] and lo[2] <= e < hi[2]:
                 out[c, 1 + 3 * d] = p_prev[a, b, e]
                 m = nbr[c, d]
@@ -153,8 +155,8 @@ def _features_live(code, cells, nbr, lo, hi, d_hat, flags, p_prev, phi, u, v, w,
             px = np.float32(0.5 * (uo[i + 1, j, k] + uo[i, j, k]) * scale)
             py = np.float32(0.5 * (vo[i, j + 1, k] + vo[i, j, k]) * scale)
             pz = np.float32(0.5 * (wo[i, j, k + 1] + wo[i, j, k]) * scale)
-            sx, sy, sz = np.float32(sx), np.float32(sy), np.float32(sz)
-            s2 = sx ** 2 + sy ** 2 + sz ** 2
+            qx, qy, qz = np.float32(sx), np.float32(sy), np.float32(sz)
+            s2 = qx ** 2 + qy ** 2 + qz ** 2
             p2 = px ** 2 + py ** 2 + pz ** 2
             out[c, 27] = s2 - p2
 

@@ -101,4 +101,12 @@ def cell_key(x, y, z, inv_dx, nx, ny, nz):
     i = min(max(int(x * inv_dx), 0), nx - 1)
     j = min(max(int(y * inv_dx), 0), ny - 1)
     k = min(max(int(z * inv_dx), 0), nz - 1)
-    return (np.int64(i) << 42) | (np.int64(j) << 21) | np.int64(k)
+    return (np.int64(i) << (2 * KEY_BITS)) | (np.int64(j) << KEY_BITS) | np.int64(k)
+
+
+@njit(inline="always", cache=True)
+def box_cell(key, lo, by, bz):
+    """The box-local cell index (i-major, box of by x bz rows at ``lo``) of a ``cell_key``."""
+    mask = (np.int64(1) << KEY_BITS) - 1
+    return ((((key >> (2 * KEY_BITS)) - lo[0]) * by + (((key >> KEY_BITS) & mask) - lo[1])) * bz
+            + ((key & mask) - lo[2]))

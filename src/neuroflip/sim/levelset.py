@@ -339,18 +339,6 @@ def _sweep_pipelined(dist, state, dirty, rlo, rhi, band, kcuts, block):
                             kcuts[chunk + 1], sk, band)
 
 
-@njit(cache=True)
-def _sweep_serial(dist, state, dirty, rlo, rhi, band):
-    """The eight sweeps on one thread (small boxes: no parallel launches)."""
-    bx, bz = state.shape[0], state.shape[2]
-    for d in range(8):
-        si = 1 if d & 4 == 0 else -1
-        sj = 1 if d & 2 == 0 else -1
-        sk = 1 if d & 1 == 0 else -1
-        ia, ib = (0, bx) if si > 0 else (bx - 1, -1)
-        _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, 0, bz, sk, band)
-
-
 def _balanced_cuts(state, T):
     """Cut the k-range into T chunks holding about the same number of cells to sweep."""
     per_k = np.count_nonzero(state == 0, axis=(0, 1)).astype(np.float64)
@@ -392,11 +380,11 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None):
     _row_ranges(state, far, int(np.ceil(float(band) * np.sqrt(3.0))), rlo, rhi)
     dirty = np.zeros(dist.shape, np.uint8)
     _mark_seed_neighbours(state, dirty)
-    if T == 1 or state.size < SERIAL_SWEEP_CELLS:
-        _sweep_serial(dist, state, dirty, rlo, rhi, float(band))
+    if T == 1 or state.size < SERIAL_SWEEP_CELLS:  # one chunk, one block: the serial sweeps
+        cuts, block = np.array([0, shape[2]], np.int64), shape[0]
     else:
-        _sweep_pipelined(dist, state, dirty, rlo, rhi, float(band), _balanced_cuts(state, T),
-                         SWEEP_BLOCK)
+        cuts, block = _balanced_cuts(state, T), SWEEP_BLOCK
+    _sweep_pipelined(dist, state, dirty, rlo, rhi, float(band), cuts, block)
     _write_signed(phi, np.asarray(lo, np.int64), ind, dist)
     return phi
 

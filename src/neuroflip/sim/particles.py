@@ -92,9 +92,10 @@ def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
 @njit(parallel=True, cache=True)
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
                gone, key, shape, bounds):
-    """G2P (``transfer.g2p_fused``) and then RK2 advection (``advect``) in one pass over
-    the particles: the first advection sample is the PIC value G2P already took. Also
-    writes each particle's new cell (``transfer.cell_key``) into ``key`` and the new
+    """G2P (``transfer.flip_update``, the PIC/FLIP blend of ``transfer.g2p``) and then RK2
+    advection (``advect``) in one pass over the particles: the first advection sample is
+    the PIC value G2P already took. Also writes each particle's new cell
+    (``interp.cell_key``) into ``key`` and the new
     positions' per-thread (min, max) into bounds (T, 2, 3), for the next step's sort and
     active box."""
     inv_dx = 1.0 / dx

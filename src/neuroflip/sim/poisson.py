@@ -332,12 +332,16 @@ class PoissonSystem:
     def detached(self) -> PoissonSystem:
         """A copy that later steps cannot change: ``flags``, the extras and ``live`` are
         views of the simulation's grids (a bench that keeps systems must keep these)."""
-        live = None if self.live is None else {
-            k: ([a.copy() for a in v] if isinstance(v, (list, tuple)) else np.array(v, copy=True))
-            for k, v in self.live.items()}
         return replace(self, flags=self.flags.copy(), ghost_phi=self.ghost_phi.copy(),
                        extras={k: np.array(v, copy=True) for k, v in self.extras.items()},
-                       live=live)
+                       live=self.live_copy())
+
+    def live_copy(self) -> dict | None:
+        """Copies of the ``live`` grids (None without them)."""
+        if self.live is None:
+            return None
+        return {k: ([a.copy() for a in v] if isinstance(v, (list, tuple))
+                    else np.array(v, copy=True)) for k, v in self.live.items()}
 
     @property
     def has_singular(self) -> bool:

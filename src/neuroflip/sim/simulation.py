@@ -288,10 +288,6 @@ class Simulation:
         self.p_prev = system.to_grid(result.p)
 
     def _transfer_to_particles(self, u_old):
-        if self.fast:
-            transfer.g2p_fused(self.pos, self.vel, *self.u, *u_old, self.dx,
-                               self.params.flip_ratio)
-            return
         du = [self.u[a] - u_old[a] for a in range(3)]
         transfer.g2p(self.pos, self.vel, *self.u, *du, self.dx, self.params.flip_ratio)
 
@@ -349,7 +345,7 @@ class Simulation:
             result = self._solve(system, embedded)
         # the live grids are the step's own: stale once it goes on (a bench that keeps
         # systems for later solves asks for copies)
-        system.live = system.detached().live if self.snapshot_live else None
+        system.live = system.live_copy() if self.snapshot_live else None
         with self._timed("project"):
             self._project(system, result)
             self._extrapolate(after_projection=True)

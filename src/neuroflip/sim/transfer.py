@@ -4,13 +4,13 @@ P2G is a scatter, which races under ``prange``. The reference kernel (``p2g``) h
 thread splat its own slice of particles into private buffers that are summed
 afterwards, over the active box only; ``p2g_serial`` is the same splat on one thread.
 
-The fast path (``sort_by_cell`` then ``p2g_sorted``) first orders the particles by cell
-(a counting sort, stable, one pass), so that a cell's particles are neighbours in
-memory and every stage that reads or writes the grid through them touches memory in
-order. A particle splats into the cells and faces of its own cell and the ones beside
+The fast path (``cell_order``, then ``p2g_ordered``, or ``p2g_sorted`` once the arrays
+are gathered into that order) orders the particles by cell (a stable counting sort), so
+that a cell's particles are neighbours in memory and every stage that reads or writes
+the grid through them touches memory in order. A particle splats into the cells and faces of its own cell and the ones beside
 it, so slabs of at least two cells along x whose particles are splatted in two
 colours (even slabs, then odd) never write the same place at once: one set of box
-buffers, no per-thread copies to sum. ``g2p_fused`` samples u and u_old with the same
+buffers, no per-thread copies to sum. ``flip_update`` samples u and u_old with the same
 weights (the FLIP update is u - u_old, linear in both), so no du grids are made.
 """
 
@@ -18,7 +18,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from neuroflip.sim.interp import base_frac, cell_key, sample_pair, sample_velocity
+from neuroflip.sim.interp import base_frac, box_cell, cell_key, sample_pair, sample_velocity
 
 
 @njit(inline="always", cache=True)
@@ -191,12 +191,10 @@ def cell_keys(pos, dx, shape, key):
 def _counting_order(key, lo, bshape, start, order):
     """Stable counting sort of the particles by box-local cell (i-major): start[c] = first
     slot of box cell c, order[slot] = particle."""
-    mask = (np.int64(1) << 21) - 1
     local = np.empty(key.shape[0], np.int32)
     by, bz = bshape[1], bshape[2]
     for p in range(key.shape[0]):
-        g = key[p]
-        c = (((g >> 42) - lo[0]) * by + (((g >> 21) & mask) - lo[1])) * bz + ((g & mask) - lo[2])
+        c = box_cell(key[p], lo, by, bz)
         local[p] = c
         start[c + 1] += 1
     for c in range(1, start.shape[0]):
@@ -215,16 +213,13 @@ def _counting_order_threads(key, lo, bshape, start, order, hist):
     order, each taking its particles in storage order."""
     T, ncell = hist.shape
     n = key.shape[0]
-    mask = (np.int64(1) << 21) - 1
     by, bz = bshape[1], bshape[2]
     local = np.empty(n, np.int32)
     for t in prange(T):
         for c in range(ncell):
             hist[t, c] = 0
         for p in range((t * n) // T, ((t + 1) * n) // T):
-            g = key[p]
-            c = (((g >> 42) - lo[0]) * by + (((g >> 21) & mask) - lo[1])) * bz + \
-                ((g & mask) - lo[2])
+            c = box_cell(key[p], lo, by, bz)
             local[p] = c
             hist[t, c] += 1
     # cell totals -> start, in T blocks of cells: block sums, their prefix, then each block
@@ -287,17 +282,6 @@ def cell_order(key, lo, hi):
     else:  # one count array per thread would cost more than the particles
         _counting_order(key, lo, bshape, start, order)
     return start, order
-
-
-def sort_by_cell(pos, vel, dx, shape, lo, hi, pos_out, vel_out):
-    """Counting sort of the particles by box-local cell into ``pos_out``/``vel_out``.
-    Returns start (cells + 1): the particles of box cell c are [start[c], start[c + 1])."""
-    key = np.empty(pos.shape[0], np.int64)
-    cell_keys(pos, dx, np.asarray(shape, np.int64), key)
-    start, order = cell_order(key, lo, hi)
-    gather_rows(pos, order, pos_out)
-    gather_rows(vel, order, vel_out)
-    return start
 
 
 def slab_chunks(start, bshape, parts):
@@ -470,7 +454,7 @@ def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buf
 
 
 def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125, buffers=None):
-    """``p2g`` for particles already in cell order (``sort_by_cell``)."""
+    """``p2g`` for particles already in cell order (gathered through ``cell_order``)."""
     p2g_ordered(pos, vel, start, np.arange(pos.shape[0], dtype=np.int32), dx, shape, lo, hi,
                 out, pmass, buffers)
 
@@ -486,14 +470,3 @@ def flip_update(vel, p, u, v, w, u_old, v_old, w_old, x, y, z, inv_dx, r):
     vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
     vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
     return pu, pv, pw
-
-
-@njit(parallel=True, cache=True)
-def g2p_fused(pos, vel, u, v, w, u_old, v_old, w_old, dx, flip_ratio):
-    """``g2p`` with du = u - u_old sampled as sample(u) - sample(u_old) (the same value up
-    to rounding: trilinear sampling is linear), weights computed once per component."""
-    inv_dx = 1.0 / dx
-    r = flip_ratio
-    for p in prange(pos.shape[0]):
-        flip_update(vel, p, u, v, w, u_old, v_old, w_old, pos[p, 0], pos[p, 1], pos[p, 2],
-                    inv_dx, r)
