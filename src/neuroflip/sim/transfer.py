@@ -7,8 +7,8 @@ afterwards, over the active box only; ``p2g_serial`` is the same splat on one th
 The fast path (``cell_order``, then ``p2g_ordered``, or ``p2g_sorted`` once the arrays
 are gathered into that order) orders the particles by cell (a stable counting sort), so
 that a cell's particles are neighbours in memory and every stage that reads or writes
-the grid through them touches memory in order. A particle splats into the cells and faces of its own cell and the ones beside
-it, so slabs of at least two cells along x whose particles are splatted in two
+the grid through them touches memory in order. A particle splats into the cells and
+faces of its own cell and the ones beside it, so slabs of at least two cells along x whose particles are splatted in two
 colours (even slabs, then odd) never write the same place at once: one set of box
 buffers, no per-thread copies to sum. ``flip_update`` samples u and u_old with the same
 weights (the FLIP update is u - u_old, linear in both), so no du grids are made.
