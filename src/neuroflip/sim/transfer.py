@@ -8,10 +8,11 @@ The fast path (``cell_order``, then ``p2g_ordered``, or ``p2g_sorted`` once the 
 are gathered into that order) orders the particles by cell (a stable counting sort), so
 that a cell's particles are neighbours in memory and every stage that reads or writes
 the grid through them touches memory in order. A particle splats into the cells and
-faces of its own cell and the ones beside it, so slabs of at least two cells along x whose particles are splatted in two
-colours (even slabs, then odd) never write the same place at once: one set of box
-buffers, no per-thread copies to sum. ``flip_update`` samples u and u_old with the same
-weights (the FLIP update is u - u_old, linear in both), so no du grids are made.
+faces of its own cell and the ones beside it, so slabs of at least two cells along x
+whose particles are splatted in two colours (even slabs, then odd) never write the same
+place at once: one set of box buffers, no per-thread copies to sum. ``flip_update``
+samples u and u_old with the same weights (the FLIP update is u - u_old, linear in
+both), so no du grids are made.
 """
 
 import numba
