@@ -8,6 +8,7 @@
 #   neuroflip-bench task=restrictions    # what the active region and FLUID-only solve buy
 #   neuroflip-bench task=free_surface    # cell vs ghost-fluid surface: standing waves, rest
 #   neuroflip-bench task=volume          # the volume correction off and on: volume, energy, front
+#   neuroflip-bench task=loop            # networks in the loop on issue 13's scenes, vs PCG
 defaults:
   - scene: dam_break
   - solver: pcg
@@ -57,6 +58,7 @@ nn:                  # options of network solvers here (see conf/solver/nn.yaml)
   threads: null
   chunk: 32768
   precision: fp32
+  mass_fix: false      # see conf/solver/nn.yaml
 
 restrictions:        # neuroflip-bench task=restrictions: sim.active_region on against off
   scenes: [two_balls, flood_city, hydrostatic]
@@ -119,3 +121,17 @@ volume:              # neuroflip-bench task=volume: the volume correction off an
     uncorrected_jitter1: {volume_correction: false, jitter: 1.0}   # the correction off, seeding jittered as before
     corrected_k05: {volume_correction: true, volume_stiffness: 0.5}
     corrected: {volume_correction: true}
+
+loop:                # neuroflip-bench task=loop: networks in the loop against PCG (issue 13)
+  networks: {}       # label: checkpoint (null = the shipped network); none given = the shipped one
+  mass_fix: [false]  # each network with each setting (solver.mass_fix)
+  pcg: true          # PCG on every scene too: the reference the targets compare with
+  only: null         # a subset of the scenes below by name, e.g. [dam_obstacles_off]
+  scenes:            # sim: overrides of sim.* (the raw network's items: the correction off, seeding jittered as the
+                     # README says belongs with it; PCG then drifts 6.7% on dam_obstacles, not 21%)
+    - {name: dam_obstacles_off, scene: dam_obstacles, resolution: 48, frames: 200, sim: {volume_correction: false, jitter: 1.0}}
+    - {name: ball_off, scene: ball_hits_surface, resolution: 40, frames: 80, sim: {volume_correction: false, jitter: 1.0}}
+    - {name: tank_off, scene: reciprocating_tank, resolution: 40, frames: 300, sim: {volume_correction: false, jitter: 1.0}}
+    - {name: dam_break_default, scene: dam_break, resolution: 64, frames: 200, sim: {}}
+    - {name: dam_obstacles_on, scene: dam_obstacles, resolution: 48, frames: 200, sim: {}}
+    - {name: ball_on, scene: ball_hits_surface, resolution: 40, frames: 80, sim: {}}

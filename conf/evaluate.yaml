@@ -23,6 +23,7 @@ nn:                    # options of every network solver (see conf/solver/nn.yam
   threads: null
   chunk: 16384
   precision: fp32
+  mass_fix: false      # see conf/solver/nn.yaml
 tensorboard: true
 threads: null
 progress: true

@@ -14,6 +14,12 @@ tolerance: 1.0e-5    # PCG relative residual of every stored target
 max_iters: 5000
 threads: null
 progress: true
+driver:              # what advances the simulations (the targets are always PCG's, at tolerance)
+  name: pcg          # pcg (the paper), or nn: the network below in the loop (DAgger data)
+  checkpoint: null   # nn: the driving network
+  warmup_frames: 8
+  max_residual: 10.0 # nn: a prediction beyond this stops that simulation (its frames so far kept)
+  mass_fix: false
 
 hydra:
   run:

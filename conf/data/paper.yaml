@@ -2,3 +2,4 @@ path: data/paper_shard*.h5
 batch_frames: 1
 num_workers: 2
 stats_frames: 400
+p_prev_noise: 0.0

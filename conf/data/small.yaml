@@ -2,3 +2,4 @@ path: data/small_shard*.h5   # index file(s) or a glob; several read as one data
 batch_frames: 1              # whole frames per batch (L_d needs every neighbour)
 num_workers: 1               # DataLoader worker processes (each opens its own HDF5 handles)
 stats_frames: 200            # training frames used for the normalisation statistics
+p_prev_noise: 0.0            # training split: Gaussian noise on p_prev, share of the frame's rms p

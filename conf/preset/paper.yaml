@@ -7,3 +7,4 @@ frames: 900
 every: 8
 fps: 60
 splits: {train: 4, val: 1, test: 2}
+substeps: last   # last: the last substep of every k-th frame (the paper); all: every substep of it

@@ -6,3 +6,4 @@ frames: 300
 every: 5
 fps: 60
 splits: {train: 3, val: 1, test: 1}
+substeps: last   # last: the last substep of every k-th frame (the paper); all: every substep of it

@@ -5,6 +5,7 @@ that the command writes to that JSON file."""
 from __future__ import annotations
 
 from neuroflip.bench.free_surface import bench_free_surface
+from neuroflip.bench.loop import bench_loop
 from neuroflip.bench.nn_speed import bench_nn_speed
 from neuroflip.bench.pareto import bench_pareto
 from neuroflip.bench.restrictions import bench_restrictions
@@ -22,4 +23,5 @@ TASKS = {
     "stress": (bench_stress, "stress.json"),
     "free_surface": (bench_free_surface, "free_surface.json"),
     "volume": (bench_volume, "volume.json"),
+    "loop": (bench_loop, "loop.json"),
 }

@@ -6,9 +6,11 @@ Layout (schema 2; schema 1 had no ``diag``, read as the cell-centred k_c):
       sims/<name> -> ExternalLink(<INDEX stem>.sims/<name>.h5, "/")
     <INDEX stem>.sims/<name>.h5   attrs: family, seed, split, scene (YAML), resolution,
                                   grid_shape, dx, fps, every, solver, tolerance, open_mask,
-                                  version, schema, complete, n_frames, unconverged
-      frames/<NNNNNN>             attrs: frame, step, time, dt, dx, rho, origin, border,
-                                  residual, iterations
+                                  version, schema, complete, n_frames, unconverged,
+                                  driver (YAML), substeps, stopped
+      frames/<NNNNNN>             attrs: frame, step, time, dt, dx, rho, gravity, origin,
+                                  border, residual, iterations (NNNNNN_SS: substep SS of
+                                  frame NNNNNN, where every substep is kept)
         flags uint8 (bx, by, bz)          the active box of the grid, from ``origin``
         p, div float64 (bx, by, bz)       target p_hat and d_hat (float64: float32
                                           rounding alone would cost ~1e-5 of residual)
@@ -75,7 +77,9 @@ class SimWriter:
         self.bytes_raw = 0
 
     def add_frame(self, frame, arrays, attrs):
-        g = self.frames.create_group(f"{frame:06d}")
+        """``frame``: the frame number (group NNNNNN) or the group's own name (a substep's
+        NNNNNN_SS)."""
+        g = self.frames.create_group(frame if isinstance(frame, str) else f"{frame:06d}")
         for name in FIELDS:
             a = np.ascontiguousarray(arrays[name], dtype=DTYPES[name])
             self.bytes_raw += a.nbytes

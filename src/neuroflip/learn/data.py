@@ -15,25 +15,46 @@ from torch.utils.data import DataLoader, Dataset
 from neuroflip.io.dataset import DatasetError, FrameReader, list_sims
 from neuroflip.learn.features import NEEDS, VARIANTS, build_features, check_variant
 from neuroflip.learn.operator import frame_system
+from neuroflip.learn.units import DEFAULT_GRAVITY, UNITS, to_units, unit_scale
 
 
-def frame_sample(variant, arrays, attrs):
-    """Features, target and operator of one frame record (numpy arrays)."""
+def frame_scale(units, attrs):
+    """p_hat per network unit for a frame record (learn/units.py)."""
+    return unit_scale(units, attrs["dt"], attrs["dx"], attrs.get("gravity", DEFAULT_GRAVITY))
+
+
+def frame_sample(variant, arrays, attrs, units="p_hat", p_prev_noise=0.0, rng=None):
+    """Features, target and operator of one frame record (numpy arrays), in the
+    network's ``units``. ``p_prev_noise`` > 0 adds Gaussian noise of that share of the
+    frame's rms target to p_prev at FLUID cells before the features are built (training
+    only: the loop's p_prev is the network's own, not PCG's)."""
     cells, nbr, diag, d_hat = frame_system(arrays["flags"], arrays["div"], attrs["border"],
                                            arrays.get("diag"))
-    x = build_features(variant, cells, arrays)
     p = arrays["p"][cells[:, 0], cells[:, 1], cells[:, 2]]
-    return {"x": x, "p": p.astype(np.float32), "div": d_hat.astype(np.float32),
+    if p_prev_noise > 0 and len(p):
+        rng = np.random.default_rng() if rng is None else rng
+        pp = np.array(arrays["p_prev"], dtype=np.float32)
+        rms = float(np.sqrt(np.mean(p * p)))
+        noise = rng.standard_normal(len(p)) * (p_prev_noise * rms)
+        pp[cells[:, 0], cells[:, 1], cells[:, 2]] += noise.astype(np.float32)
+        arrays = {**arrays, "p_prev": pp}
+    x = build_features(variant, cells, arrays)
+    s = frame_scale(units, attrs)
+    to_units(x, variant, s)
+    return {"x": x, "p": (p / s).astype(np.float32), "div": (d_hat / s).astype(np.float32),
             "nbr": nbr.astype(np.int64), "diag": diag.astype(np.float32)}
 
 
 class FrameDataset(Dataset):
     """Frames of the given simulations; item = one frame's sample dict."""
 
-    def __init__(self, sims, variant):
+    def __init__(self, sims, variant, units="p_hat", p_prev_noise=0.0):
         check_variant(variant)
-        self.variant = variant
-        self.items = [(s, f) for s in sims for f in s.frames]
+        if units not in UNITS:
+            raise ValueError(f"units={units!r}: one of {list(UNITS)}")
+        self.variant, self.units, self.p_prev_noise = variant, units, float(p_prev_noise)
+        self.sims = list(sims)
+        self.items = [(s, f) for s in self.sims for f in s.frames]
         self.fields = tuple(dict.fromkeys(NEEDS[variant] + ("p", "diag")))
         self.reader = FrameReader()
 
@@ -43,7 +64,10 @@ class FrameDataset(Dataset):
     def __getitem__(self, i):
         sim, fr = self.items[i]
         arrays, attrs = self.reader.read(sim, fr, self.fields)
-        out = frame_sample(self.variant, arrays, attrs)
+        rng = None
+        if self.p_prev_noise > 0:  # torch's stream: seeded per worker and epoch (Lightning)
+            rng = np.random.default_rng(int(torch.randint(0, 2 ** 62, ()).item()))
+        out = frame_sample(self.variant, arrays, attrs, self.units, self.p_prev_noise, rng)
         out["name"] = f"{sim.name}/{fr}"
         return out
 
@@ -106,10 +130,11 @@ def _single_threaded_worker(_):
 
 class FrameDataModule(L.LightningDataModule):
     def __init__(self, path, variant, batch_frames=1, num_workers=0, stats_frames=200,
-                 shuffle=True):
+                 shuffle=True, units="p_hat", p_prev_noise=0.0):
         super().__init__()
         check_variant(variant)
         self.path, self.variant = path, variant
+        self.units, self.p_prev_noise = units, float(p_prev_noise)
         self.batch_frames, self.num_workers = int(batch_frames), int(num_workers)
         self.stats_frames, self.shuffle = int(stats_frames), bool(shuffle)
         self.splits = None
@@ -122,12 +147,15 @@ class FrameDataModule(L.LightningDataModule):
         if not sims:
             raise DatasetError(f"{self.path}: no simulations")
         self._check_fields(sims[0])
-        self.splits = {k: FrameDataset([s for s in sims if s.split == k], self.variant)
+        # noise on the training split only: validation and test see PCG's p_prev
+        self.splits = {k: FrameDataset([s for s in sims if s.split == k], self.variant,
+                                       self.units, self.p_prev_noise if k == "train" else 0.0)
                        for k in ("train", "val", "test")}
         if not len(self.splits["train"]):
             raise DatasetError(f"{self.path}: no training frames (splits are "
                                f"{sorted({s.split for s in sims})})")
-        self.stats = feature_statistics(self.splits["train"], self.stats_frames)
+        plain = FrameDataset(self.splits["train"].sims, self.variant, self.units)
+        self.stats = feature_statistics(plain, self.stats_frames)
 
     def _check_fields(self, sim):
         need = set(NEEDS[self.variant]) | {"p"}

@@ -8,6 +8,9 @@ from torch import nn
 
 from neuroflip.learn.features import VARIANTS, check_variant
 from neuroflip.learn.operator import apply_L
+from neuroflip.learn.units import UNITS
+
+LR_SCHEDULES = ("constant", "cosine")
 
 ACTIVATIONS = {"relu": nn.ReLU, "linear": nn.Identity, "tanh": nn.Tanh, "gelu": nn.GELU,
                "silu": nn.SiLU, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU}
@@ -62,9 +65,14 @@ class PressureModule(L.LightningModule):
     """loss = mean over FLUID cells of L_p + w * L_d (the paper's Eq. 9, as a mean)."""
 
     def __init__(self, features="beta2", activation="relu", layers=4, width_mult=2, w=1.0,
-                 lr=1e-3, weight_decay=0.0, feat_mean=None, feat_std=None, p_scale=1.0):
+                 lr=1e-3, weight_decay=0.0, feat_mean=None, feat_std=None, p_scale=1.0,
+                 units="p_hat", lr_schedule="constant", lr_min_ratio=0.01):
         super().__init__()
         check_variant(features)
+        if units not in UNITS:
+            raise ValueError(f"units={units!r}: one of {list(UNITS)}")
+        if lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"model.lr_schedule={lr_schedule!r}: one of {list(LR_SCHEDULES)}")
         self.save_hyperparameters(ignore=["feat_mean", "feat_std", "p_scale"])
         self.net = PressureMLP(VARIANTS[features], activation, layers, width_mult, feat_mean,
                                feat_std, p_scale)
@@ -102,8 +110,15 @@ class PressureModule(L.LightningModule):
         return self.model_step(batch, "test")
 
     def configure_optimizers(self):
-        return torch.optim.Adam(self.parameters(), lr=self.hparams.lr,
-                                weight_decay=self.hparams.weight_decay)
+        opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr,
+                               weight_decay=self.hparams.weight_decay)
+        if self.hparams.get("lr_schedule", "constant") == "constant":
+            return opt
+        # cosine from lr to lr * lr_min_ratio over the run's epochs, stepped per epoch
+        epochs = max(1, int(getattr(self.trainer, "max_epochs", None) or 1))
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(
+            opt, T_max=epochs, eta_min=self.hparams.lr * self.hparams.lr_min_ratio)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
 
 
 def load_pressure_module(path, map_location="cpu") -> PressureModule:
@@ -116,7 +131,8 @@ def load_pressure_module(path, map_location="cpu") -> PressureModule:
         ckpt = torch.load(path, map_location=map_location, weights_only=False)
         hp = ckpt["hyper_parameters"]
         m = PressureModule(**{k: v for k, v in hp.items() if k in (
-            "features", "activation", "layers", "width_mult", "w", "lr", "weight_decay")})
+            "features", "activation", "layers", "width_mult", "w", "lr", "weight_decay",
+            "units", "lr_schedule", "lr_min_ratio")})
         m.load_state_dict(ckpt["state_dict"])
     except Exception as e:  # torch raises many types for a damaged file
         raise ValueError(f"checkpoint {path}: unreadable ({type(e).__name__}: {e})") from None

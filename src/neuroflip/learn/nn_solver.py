@@ -24,6 +24,7 @@ import torch
 from neuroflip.learn.features import NEEDS, VARIANTS, build_features, build_features_live
 from neuroflip.learn.inference import FoldedMLP
 from neuroflip.learn.model import load_pressure_module
+from neuroflip.learn.units import to_units, unit_scale
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.solvers import PCGSolver, PressureSolver, SolveResult
 
@@ -51,7 +52,7 @@ class NNSolver(PressureSolver):
 
     def __init__(self, checkpoint=None, warmup_frames=8, device="cpu", threads=None,
                  max_residual=10.0, fallback="error", pcg_tol=1e-5, features=None,
-                 warm_start=False, chunk=32768, precision="fp32"):
+                 warm_start=False, chunk=32768, precision="fp32", mass_fix=False):
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError("solver.device", device, "cpu (no CUDA device is visible)")
@@ -64,6 +65,8 @@ class NNSolver(PressureSolver):
             raise ConfigError("solver.checkpoint", str(path), f"a readable checkpoint ({e})") \
                 from None
         self.variant = self.module.hparams.features
+        self.units = self.module.hparams.get("units", "p_hat")
+        self.mass_fix = bool(mass_fix)
         if features is not None and features != self.variant:
             raise ConfigError("solver.features", features, f"the checkpoint's own variant "
                               f"({self.variant}); {path} was trained with it")
@@ -118,11 +121,22 @@ class NNSolver(PressureSolver):
         return build_features(self.variant, cells, fields)
 
     def predict(self, system) -> np.ndarray:
-        """p_hat per FLUID cell from one forward pass."""
+        """p_hat per FLUID cell from one forward pass (and, with ``mass_fix``, each
+        AIR-touching region's net surface flux made an exact solve's)."""
         t0 = time.perf_counter()
         x = self.features(system)
+        try:
+            scale = unit_scale(self.units, system.dt, system.dx, system.gravity)
+        except ValueError as e:
+            raise SimulationError(system.frame + 1, "pressure solve (nn)", system.gravity,
+                                  str(e)) from None
+        to_units(x, self.variant, scale)
         t1 = time.perf_counter()
         p = self.forward(x) if len(x) else np.zeros(0)
+        if scale != 1.0:
+            p *= scale
+        if self.mass_fix and len(p):
+            system.conserve_volume(p)
         t2 = time.perf_counter()
         self.last_timing = {"features_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3,
                             "cells": int(system.n)}

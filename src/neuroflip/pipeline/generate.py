@@ -23,7 +23,7 @@ import neuroflip
 from neuroflip.io.dataset import SimWriter, index_config, sim_is_complete, sims_dir, write_index
 from neuroflip.io.loaders import load_array, load_mesh
 from neuroflip.io.runs import write_json_atomic
-from neuroflip.sim.errors import ConfigError
+from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.families import FAMILIES, make_scene
 from neuroflip.sim.scene import SceneSpec, SimParams
 from neuroflip.sim.simulation import RECORD_FIELDS, Simulation
@@ -40,6 +40,28 @@ SIM_KEYS_ADDED = {"free_surface": "cell", "volume_correction": False, "volume_st
                   "thin_sheets": False}
 
 
+# keys of the preset and the top level added later, with the values of the code before
+PRESET_KEYS_ADDED = {"substeps": "last"}
+PCG_DRIVER = {"name": "pcg"}
+SUBSTEPS = ("last", "all")
+
+
+def driver_config(cfg) -> dict:
+    """What advances the simulations: ``pcg`` (the targets' own solver; the paper) or
+    ``nn`` (a network in the loop, its states stored with PCG's solution of the same
+    system as the target: DAgger / solver-in-the-loop data)."""
+    d = OmegaConf.to_container(cfg.driver, resolve=True) if cfg.get("driver") else PCG_DRIVER
+    if d.get("name", "pcg") == "pcg":
+        return dict(PCG_DRIVER)
+    if d.get("name") != "nn":
+        raise ConfigError("driver.name", d.get("name"), "pcg or nn")
+    if not d.get("checkpoint"):
+        raise ConfigError("driver.checkpoint", d.get("checkpoint"),
+                          "the network that drives the simulations (a .ckpt path)")
+    return {k: d[k] for k in ("name", "checkpoint", "warmup_frames", "max_residual",
+                              "mass_fix") if k in d}
+
+
 # sim.* keys that change how fast frames are made, not what they hold (the kernels give
 # the same frames within round-off): not part of a dataset's identity
 SIM_SPEED_KEYS = ("kernels",)
@@ -48,10 +70,11 @@ SIM_SPEED_KEYS = ("kernels",)
 def data_config(cfg) -> dict:
     """The keys that define a dataset's contents (compared when an index already exists)."""
     sim = OmegaConf.to_container(cfg.sim, resolve=True)
-    return {"preset": OmegaConf.to_container(cfg.preset, resolve=True),
+    return {"preset": {**PRESET_KEYS_ADDED, **OmegaConf.to_container(cfg.preset, resolve=True)},
             "sim": {k: v for k, v in sim.items() if k not in SIM_SPEED_KEYS},
             "shard": int(cfg.shard), "seed_base": int(cfg.seed_base),
-            "tolerance": float(cfg.tolerance), "max_iters": int(cfg.max_iters)}
+            "tolerance": float(cfg.tolerance), "max_iters": int(cfg.max_iters),
+            "driver": driver_config(cfg)}
 
 
 def _flatten(d, prefix=""):
@@ -80,6 +103,8 @@ def plan(cfg):
         if int(pre[key]) < (8 if key == "resolution" else 1):
             raise ConfigError(f"preset.{key}", pre[key], "an integer >= 8" if key == "resolution"
                               else "an integer >= 1")
+    if pre.get("substeps", "last") not in SUBSTEPS:
+        raise ConfigError("preset.substeps", pre.get("substeps"), f"one of {list(SUBSTEPS)}")
     if not 0 < float(cfg.tolerance) < 1:
         raise ConfigError("tolerance", cfg.tolerance, "a relative residual in (0, 1)")
     out = []
@@ -101,39 +126,71 @@ def simulate_one(cfg, family, seed, split, path, bar):
     scene = make_scene(family, seed, pre.resolution, pre.frames, pre.fps)
     spec = SceneSpec.from_dict(scene)
     params = SimParams.from_dict({**OmegaConf.to_container(cfg.sim, resolve=True), "seed": seed})
-    solver = PCGSolver(tol=float(cfg.tolerance), max_iters=int(cfg.max_iters))
+    pcg = PCGSolver(tol=float(cfg.tolerance), max_iters=int(cfg.max_iters))
+    driver = driver_config(cfg)
+    if driver["name"] == "nn":
+        from neuroflip.learn.nn_solver import NNSolver
+
+        solver = NNSolver(**{k: v for k, v in driver.items() if k != "name"})
+    else:
+        solver = pcg
     sim = Simulation(spec, params, solver, mesh_loader=load_mesh, array_loader=load_array,
                      capture=RECORD_FIELDS)
     attrs = {"family": family, "seed": seed, "split": split, "scene": yaml.safe_dump(scene),
              "resolution": int(pre.resolution), "grid_shape": np.array(sim.grid.shape),
              "dx": sim.dx, "fps": float(pre.fps), "every": int(pre.every), "solver": "pcg",
              "tolerance": float(cfg.tolerance), "open_mask": sim.open_mask,
-             "version": neuroflip.__version__}
+             "version": neuroflip.__version__, "driver": yaml.safe_dump(driver),
+             "substeps": str(pre.get("substeps", "last"))}
     writer = SimWriter(path, attrs)
-    write_s, unconverged, samples = 0.0, 0, 0
+    every, tol = int(pre.every), float(cfg.tolerance)
+    all_substeps = pre.get("substeps", "last") == "all"
+    count = {"write_s": 0.0, "unconverged": 0, "samples": 0}
+
+    def store(system, result, name, frame):
+        if driver["name"] == "nn":  # the target: PCG's solution of the loop's own system
+            result = pcg.solve(system)
+        if result.residual > tol:
+            count["unconverged"] += 1  # not a target: counted, not stored
+            return
+        tw = time.perf_counter()
+        arrays, fattrs = sim.frame_record(system, result, frame)
+        writer.add_frame(name, arrays, fattrs)
+        count["samples"] += system.n
+        count["write_s"] += time.perf_counter() - tw
+
+    def on_step(system, result, k):
+        frame = sim.frame + 1
+        if frame % every == 0:
+            store(system, result, f"{frame:06d}_{k:02d}", frame)
+
+    stopped = ""
     t0 = time.perf_counter()
     try:
         for _ in range(spec.frames):
-            sim.advance_frame()
+            try:
+                sim.advance_frame(on_step if all_substeps else None)
+            except SimulationError as e:
+                if driver["name"] != "nn":
+                    raise
+                # the network left the rails: its states so far are the data; say where
+                stopped = str(e)
+                log.warning("%s: the driving network stopped the simulation: %s", path.stem, e)
+                bar.update(spec.frames - sim.frame)
+                break
             bar.update()
-            if sim.frame % int(pre.every):
-                continue
-            if sim.last_result.residual > float(cfg.tolerance):
-                unconverged += 1  # not a target: counted, not stored
-                continue
-            tw = time.perf_counter()
-            arrays, fattrs = sim.frame_record()
-            writer.add_frame(sim.frame, arrays, fattrs)
-            samples += sim.last_system.n
-            write_s += time.perf_counter() - tw
+            if not all_substeps and sim.frame % every == 0:
+                store(sim.last_system, sim.last_result, sim.frame, sim.frame)
         tw = time.perf_counter()
-        writer.finish(unconverged=unconverged, fluid_samples=samples)
-        write_s += time.perf_counter() - tw
+        writer.finish(unconverged=count["unconverged"], fluid_samples=count["samples"],
+                      stopped=stopped)
     except BaseException:
         writer.abort()
         raise
-    return {"name": path.stem, "frames_stored": writer.n, "unconverged": unconverged,
-            "fluid_samples": samples, "wall_s": time.perf_counter() - t0, "write_s": write_s,
+    write_s = count["write_s"] + time.perf_counter() - tw
+    return {"name": path.stem, "frames_stored": writer.n, "unconverged": count["unconverged"],
+            "fluid_samples": count["samples"], "wall_s": time.perf_counter() - t0,
+            "write_s": write_s, "stopped": stopped,
             "bytes": path.stat().st_size}
 
 
@@ -147,6 +204,10 @@ def generate(cfg: DictConfig, run_dir: Path) -> dict:
         have = yaml.safe_load(index_config(index)) or {}
         if isinstance(have.get("sim"), dict):  # an older index resumes where nothing changed
             have["sim"] = {**SIM_KEYS_ADDED, **have["sim"]}
+        if isinstance(have.get("preset"), dict):
+            have["preset"] = {**PRESET_KEYS_ADDED, **have["preset"]}
+        if have:
+            have.setdefault("driver", dict(PCG_DRIVER))
         diff = differing_keys(have, want)
         if diff and not cfg.overwrite:
             raise ConfigError("output", str(index), "a dataset made with the same config, or "

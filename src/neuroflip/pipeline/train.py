@@ -14,7 +14,8 @@ from omegaconf import DictConfig
 
 from neuroflip.learn.data import FrameDataModule
 from neuroflip.learn.features import VARIANTS
-from neuroflip.learn.model import ACTIVATIONS, PressureModule, n_parameters
+from neuroflip.learn.model import ACTIVATIONS, LR_SCHEDULES, PressureModule, n_parameters
+from neuroflip.learn.units import UNITS
 
 log = logging.getLogger("neuroflip.train")
 
@@ -56,15 +57,26 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                                f"{sorted(ACTIVATIONS)}")
     if cfg.ckpt_path:
         check_resume(cfg.ckpt_path, variant, cfg.model)
+    units = cfg.model.get("units", "p_hat")
+    if units not in UNITS:
+        raise TrainConfigError(f"model.units={units!r}: one of {list(UNITS)}")
+    schedule = cfg.model.get("lr_schedule", "constant")
+    if schedule not in LR_SCHEDULES:
+        raise TrainConfigError(f"model.lr_schedule={schedule!r}: one of {list(LR_SCHEDULES)}")
+    noise = float(cfg.data.get("p_prev_noise", 0.0))
+    if not noise >= 0:
+        raise TrainConfigError(f"data.p_prev_noise={noise}: a number >= 0")
     dm = FrameDataModule(cfg.data.path, variant, cfg.data.batch_frames, cfg.data.num_workers,
-                         cfg.data.stats_frames)
+                         cfg.data.stats_frames, units=units, p_prev_noise=noise)
     dm.setup()
     mean, std, p_scale = dm.stats
     module = PressureModule(features=variant, activation=cfg.model.activation,
                             layers=cfg.model.layers, width_mult=cfg.model.width_mult,
                             w=float(cfg.loss.w), lr=float(cfg.model.lr),
                             weight_decay=float(cfg.model.weight_decay),
-                            feat_mean=mean, feat_std=std, p_scale=p_scale)
+                            feat_mean=mean, feat_std=std, p_scale=p_scale, units=units,
+                            lr_schedule=schedule,
+                            lr_min_ratio=float(cfg.model.get("lr_min_ratio", 0.01)))
     log.info("features=%s (dim %d), activation=%s, w=%g: %d parameters; %d/%d/%d frames",
              variant, VARIANTS[variant], cfg.model.activation, cfg.loss.w,
              n_parameters(module.net), len(dm.splits["train"]), len(dm.splits["val"]),
@@ -87,6 +99,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                                                   timer.history) / len(timer.history)
     hp = {"features": variant, "w": float(cfg.loss.w), "activation": cfg.model.activation,
           "layers": int(cfg.model.layers), "lr": float(cfg.model.lr), "seed": int(cfg.seed),
+          "units": units, "lr_schedule": schedule, "p_prev_noise": noise,
           "parameters": n_parameters(module.net)}
     final = {f"hp/{k.replace('/', '_')}": metrics[k] for k in
              ("val/loss", "val/rel_residual", "test/loss", "test/rel_residual", "test/L_p",

@@ -8,13 +8,17 @@ the same scene dict (the user's scene format), whatever else runs before it.
 - ``dam_break``: a dam of random position, width and height hitting one to
   three obstacles of random shape (box, cylinder, sphere, mesh), size and
   position.
+- ``tank`` (ours, not the paper's): a rectangular tank of random proportions and
+  fill depth, shaken sinusoidally along x or z (random amplitude and period) or
+  left at rest, with a ball dropped in one time in three: the resting and sloshing
+  states of the paper's Fig. 13, which neither family above holds for long.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-FAMILIES = ("free_fall", "dam_break")
+FAMILIES = ("free_fall", "dam_break", "tank")
 MESH_FILE = "boulder.obj"
 
 
@@ -79,12 +83,35 @@ def dam_break(seed, resolution, frames, fps=60):
             "open_sides": [], "motion": None}
 
 
+def tank(seed, resolution, frames, fps=60):
+    rng = _rng("tank", seed)
+    size = [1.0, _r(rng.uniform(0.5, 0.8)), _r(rng.uniform(0.3, 1.0))]
+    depth = rng.uniform(0.2, 0.6) * size[1]
+    liquid = [{"shape": "box", "min": [0.0, 0.0, 0.0], "max": [1.0, _r(depth), size[2]]}]
+    if rng.uniform() < 1 / 3:
+        r = rng.uniform(0.05, min(0.12, 0.3 * size[2]))
+        x = rng.uniform(0.1 + r, 0.9 - r)
+        y_lo, y_hi = depth + r + 0.05, size[1] - r
+        if y_lo < y_hi:  # room for the ball above the surface
+            c = [x, rng.uniform(y_lo, y_hi), rng.uniform(r, size[2] - r)]
+            liquid.append({"shape": "sphere", "center": [_r(v) for v in c], "radius": _r(r)})
+    motion = None
+    if rng.uniform() < 0.75:
+        motion = {"axis": "x" if rng.uniform() < 0.7 else "z",
+                  "amplitude": _r(rng.uniform(0.01, 0.06)), "period": _r(rng.uniform(0.8, 2.5))}
+    return {"name": f"tank_{seed}", "size": size, "resolution": int(resolution),
+            "fps": fps, "frames": int(frames), "liquid": liquid, "obstacles": [],
+            "open_sides": [], "motion": motion}
+
+
 def make_scene(family, seed, resolution, frames, fps=60):
     """The scene dict of one member of a family."""
     if family == "free_fall":
         return free_fall(seed, resolution, frames, fps)
     if family == "dam_break":
         return dam_break(seed, resolution, frames, fps)
+    if family == "tank":
+        return tank(seed, resolution, frames, fps)
     from neuroflip.sim.errors import ConfigError
 
     raise ConfigError("families", family, f"names from {list(FAMILIES)}")

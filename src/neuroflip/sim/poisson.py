@@ -207,6 +207,45 @@ def residual_norm(d, p, nbr, diag):
 
 
 @njit(cache=True)
+def conserve_region_volume(p, d, nbr, diag, label, singular, counts):
+    """Make each AIR-touching region's summed residual zero, in place: p += c_r there.
+
+    Summed over a FLUID region, d - L p is the net flux through its free surface (the
+    interior fluxes cancel, SOLID faces carry none), i.e. the volume a step would gain
+    or lose beyond what d asks for. A constant c_r added to the region leaves every
+    interior gradient alone and changes the summed residual by c_r * A_r, A_r the
+    region's AIR coupling (diag minus the FLUID-neighbour count, ghost terms included),
+    so c_r = -R_r / A_r zeroes it: the step's net volume change is an exact solve's.
+    Closed regions (no AIR) cannot leak; their p gets zero mean. One pass over the
+    cells and a pass over the regions."""
+    nr = singular.shape[0]
+    res = np.zeros(nr)
+    air = np.zeros(nr)
+    mean = np.zeros(nr)
+    for c in range(p.shape[0]):
+        q = label[c]
+        lap = -diag[c] * p[c]
+        k = 0
+        for m in range(6):
+            n = nbr[c, m]
+            if n >= 0:
+                lap += p[n]
+                k += 1
+        res[q] += d[c] - lap
+        air[q] += diag[c] - k
+        mean[q] += p[c]
+    shift = np.zeros(nr)
+    for q in range(nr):
+        if singular[q]:
+            shift[q] = -mean[q] / counts[q]
+        elif air[q] > 0:
+            shift[q] = -res[q] / air[q]
+    for c in range(p.shape[0]):
+        p[c] += shift[label[c]]
+    return shift
+
+
+@njit(cache=True)
 def project_out_mean(x, label, singular, counts):
     """Remove the mean of x over every singular (air-free) region, in place."""
     nc = singular.shape[0]
@@ -324,6 +363,7 @@ class PoissonSystem:
     # u (the three face grids of u*) and u_old (before the forces); solvers that build
     # their input in place read them (the NN solver's features). None for stored frames
     live: dict | None = None
+    gravity: float = 9.81  # m/s^2, the step's (the network's gravity units read it)
 
     @property
     def n(self) -> int:
@@ -351,6 +391,12 @@ class PoissonSystem:
         out = np.empty_like(p)
         apply_laplacian(p, self.nbr, self.diag, out)
         return out
+
+    def conserve_volume(self, p: np.ndarray) -> np.ndarray:
+        """``conserve_region_volume`` on p (per FLUID cell, float64), in place; returns
+        each region's shift."""
+        return conserve_region_volume(p, self.d_hat, self.nbr, self.diag, self.label,
+                                      self.singular, self.counts)
 
     def relative_residual(self, p: np.ndarray) -> float:
         """||d_hat - L p|| / ||d_hat|| (0 when d_hat is zero and p solves it)."""

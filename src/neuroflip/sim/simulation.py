@@ -228,6 +228,7 @@ class Simulation:
                              density=self.density if vc else None,
                              stiffness=self.params.volume_stiffness if vc else 0.0)
         s.frame = self.frame
+        s.gravity = float(self.params.gravity)
         s.live = {"p_prev": self.p_prev, "phi": self.phi, "flags": self.flags, "u": self.u,
                   "u_old": u_old}
         # extras are crops to the active box, which holds every FLUID cell and its
@@ -251,17 +252,20 @@ class Simulation:
         touch = [lo[0] == 0, hi[0] == n[0], lo[1] == 0, hi[1] == n[1], lo[2] == 0, hi[2] == n[2]]
         return np.array([1 if (t and o) else 0 for t, o in zip(touch, self.open_mask)], np.uint8)
 
-    def frame_record(self):
-        """The last substep's frame record (DESIGN.md), cropped to the active box.
+    def frame_record(self, system=None, result=None, frame=None):
+        """The frame record (DESIGN.md) of the last substep, or of the given step's system
+        and result (``frame``: the frame it belongs to), cropped to the active box.
 
         Needs ``capture`` to include RECORD_FIELDS. Returns (arrays, attrs)."""
-        s, r = self.last_system, self.last_result
+        s = self.last_system if system is None else system
+        r = self.last_result if result is None else result
         missing = RECORD_FIELDS - set(s.extras)
         if missing:
             raise RuntimeError(f"frame_record needs capture to include {sorted(missing)}")
         return ({**s.box_fields(), "p": s.to_box(r.p), "diag": s.to_box(s.diag)},
-                {"frame": self.frame, "step": self.steps, "time": self.time, "dt": s.dt,
-                 "dx": s.dx, "rho": s.rho, "origin": np.asarray(s.lo, np.int64),
+                {"frame": self.frame if frame is None else frame, "step": self.steps,
+                 "time": self.time, "dt": s.dt, "dx": s.dx, "rho": s.rho,
+                 "gravity": float(s.gravity), "origin": np.asarray(s.lo, np.int64),
                  "border": self.crop_border(s.lo, s.hi), "residual": r.residual,
                  "iterations": r.iterations})
 
@@ -375,8 +379,11 @@ class Simulation:
                                   "a particle velocity is not finite")
         return self.params.cfl * self.dx / (umax + math.sqrt(5.0 * self.dx * self.params.gravity))
 
-    def advance_frame(self):
-        """Substep to the next frame time; returns that frame's metrics row."""
+    def advance_frame(self, on_step=None):
+        """Substep to the next frame time; returns that frame's metrics row.
+
+        ``on_step(system, result, k)``, where given, is called after each substep k
+        (before the next one changes the grids the system's crops may view)."""
         t_end = (self.frame + 1) / self.spec.fps
         t0 = time.perf_counter()
         solve_ms = 0.0
@@ -396,6 +403,8 @@ class Simulation:
                                       f"more than sim.max_substeps={self.params.max_substeps}")
             dt = remaining / left
             system, result = self.step(dt)
+            if on_step is not None:
+                on_step(system, result, substeps)
             substeps += 1
             solve_ms += result.ms
             iters += result.iterations

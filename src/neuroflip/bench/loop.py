@@ -1,0 +1,208 @@
+"""Networks in the loop on issue 13's scenes (``neuroflip-bench task=loop``).
+
+Every network (``loop.networks``: label -> checkpoint, null = the shipped one), with
+each ``loop.mass_fix`` setting, runs every scene of ``loop.scenes`` from the same
+initial state as PCG does; per run the volume curve (min, max, final, drift =
+max |V/V0 - 1|), the median and worst relative residual, the mean |div| and the
+solve time. The test split's relative residual is read from the network's training
+run (``metrics.json`` beside its ``checkpoints/``), so one table holds both halves of
+an ablation row. Targets (issue 13's acceptance) are printed per network.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import statistics
+import sys
+from pathlib import Path
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from neuroflip.bench.report import target
+from neuroflip.pipeline.config import (
+    build_simulation,
+    solver_conf,
+    solver_from_config,
+    with_scene,
+    with_sim,
+)
+from neuroflip.sim.errors import SimulationError
+
+log = logging.getLogger("neuroflip.bench")
+
+
+def run_scene(cfg, entry, solver, progress=False):
+    c = with_sim(with_scene(cfg, str(entry.scene), "loop.scenes"),
+                 OmegaConf.to_container(entry.get("sim") or {}))
+    OmegaConf.update(c, "resolution", int(entry.resolution))
+    OmegaConf.update(c, "frames", int(entry.frames))
+    sim = build_simulation(c, solver=solver)
+    rows, status = [], "ok"
+    bar = tqdm(total=int(entry.frames), disable=not progress, file=sys.stderr, leave=False,
+               desc=str(entry.name))
+    try:
+        for _ in range(int(entry.frames)):
+            rows.append(sim.advance_frame())
+            bar.update()
+    except SimulationError as e:
+        status = f"failed at frame {sim.frame + 1} ({e.stage})"
+    finally:
+        bar.close()
+    vr = [1.0] + [float(r["volume_ratio"]) for r in rows]
+    res = [float(r["solver_residual"]) for r in rows]
+    out = {"status": status, "frames": len(rows), "volume_ratio": vr,
+           "volume_min": min(vr), "volume_max": max(vr), "volume_final": vr[-1],
+           "drift": max(abs(v - 1) for v in vr),
+           "residual_median": statistics.median(res) if res else float("nan"),
+           "residual_max": max(res) if res else float("nan"),
+           "div_mean": statistics.fmean(float(r["div_mean_abs"]) for r in rows)
+           if rows else float("nan"),
+           "solve_ms": statistics.fmean(float(r["solve_ms"]) for r in rows)
+           if rows else float("nan")}
+    if status != "ok":  # a run that stopped did not hold its volume to the end
+        out["drift"] = max(out["drift"], float("inf"))
+        out["volume_final"] = float("nan")
+    return out
+
+
+def training_metrics(ckpt):
+    """The training run's metrics.json (test and val residual), where it lies beside the
+    checkpoint's folder."""
+    if not ckpt:
+        return {}
+    p = Path(ckpt).resolve().parent.parent / "metrics.json"
+    try:
+        return json.loads(p.read_text()).get("metrics", {})
+    except (OSError, ValueError):
+        return {}
+
+
+def network_solver(cfg, ckpt, mass_fix):
+    opts = {**solver_conf("nn"), **{k: v for k, v in OmegaConf.to_container(
+        cfg.nn, resolve=True).items() if k != "guard_bound"}}
+    opts.update(checkpoint=ckpt, mass_fix=bool(mass_fix))
+    return solver_from_config(opts)
+
+
+def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
+    lp = cfg.loop
+    scenes = [e for e in lp.scenes if not lp.get("only") or e.name in list(lp.only)]
+    if not scenes:
+        from neuroflip.sim.errors import ConfigError
+
+        raise ConfigError("loop.only", list(lp.only), f"names from "
+                          f"{[str(e.name) for e in lp.scenes]}")
+    nets = dict(OmegaConf.to_container(lp.networks, resolve=True) or {}) or {"shipped": None}
+    runs = []
+    pcg = {}
+    if lp.get("pcg", True):
+        for e in scenes:
+            m = run_scene(cfg, e, solver_from_config(solver_conf("pcg")), cfg.progress)
+            pcg[str(e.name)] = m
+            runs.append({"network": "pcg", "mass_fix": False, "scene": str(e.name), **m})
+            _print(runs[-1])
+    for label, ckpt in nets.items():
+        for fix in lp.mass_fix:
+            name = label + ("+mass_fix" if fix else "")
+            for e in scenes:
+                m = run_scene(cfg, e, network_solver(cfg, ckpt, fix), cfg.progress)
+                runs.append({"network": name, "checkpoint": ckpt, "mass_fix": bool(fix),
+                             "scene": str(e.name), **m})
+                _print(runs[-1])
+    targets = []
+    for name in dict.fromkeys(r["network"] for r in runs if r["network"] != "pcg"):
+        got = {r["scene"]: r for r in runs if r["network"] == name}
+        targets += scene_targets(name, got, pcg)
+    table = write_table(runs, nets, run_dir / "loop.md")
+    plot_curves(runs, run_dir / "loop_volume.png")
+    print(table)
+    return {"runs": runs, "targets": targets,
+            "training": {k: training_metrics(v) for k, v in nets.items()}}
+
+
+def _print(r):
+    print(f"{r['network']:28s} {r['scene']:20s} {r['status']:10s} volume "
+          f"{r['volume_min']:.3f}..{r['volume_max']:.3f} final {r['volume_final']:.3f} "
+          f"drift {100 * r['drift']:.1f}%  residual median {r['residual_median']:.3g}  "
+          f"solve {r['solve_ms']:.1f} ms/frame")
+    sys.stdout.flush()
+
+
+def scene_targets(name, got, pcg):
+    """Issue 13's acceptance items for one network, for the scenes it ran."""
+    t = []
+    n = name.replace("+", "_")
+
+    def drift_vs_pcg(scene, slack):
+        if scene in got and scene in pcg:
+            t.append(target(f"{n}_{scene}_drift_minus_pcg", got[scene]["drift"] -
+                            pcg[scene]["drift"], "<=", slack))
+
+    drift_vs_pcg("dam_obstacles_off", 0.05)
+    if "ball_off" in got:
+        t.append(target(f"{n}_ball_off_volume_final", got["ball_off"]["volume_final"], ">=",
+                        0.95))
+    if "tank_off" in got:
+        t.append(target(f"{n}_tank_off_volume_min", got["tank_off"]["volume_min"], ">=", 0.9))
+        t.append(target(f"{n}_tank_off_volume_max", got["tank_off"]["volume_max"], "<=", 1.1))
+    if "dam_break_default" in got and "dam_break_default" in pcg:
+        a, b = got["dam_break_default"]["volume_final"], pcg["dam_break_default"]["volume_final"]
+        t.append(target(f"{n}_dam_break_default_final_vs_pcg", abs(a - b) / b, "<=", 0.05))
+    drift_vs_pcg("dam_obstacles_on", 0.02)
+    if "ball_on" in got:
+        t.append(target(f"{n}_ball_on_volume_min", got["ball_on"]["volume_min"], ">=", 0.95))
+        t.append(target(f"{n}_ball_on_volume_max", got["ball_on"]["volume_max"], "<=", 1.05))
+    return t
+
+
+def write_table(runs, nets, path):
+    scenes = list(dict.fromkeys(r["scene"] for r in runs))
+    names = list(dict.fromkeys(r["network"] for r in runs))
+    train = {k: training_metrics(v) for k, v in nets.items()}
+    head = "| network | test rel. residual | " + " | ".join(
+        f"{s}: drift / final / median res." for s in scenes) + " |"
+    lines = [head, "|" + "---|" * (2 + len(scenes))]
+    for name in names:
+        base = name.split("+")[0]
+        tr = train.get(base, {}).get("test/rel_residual")
+        cells = []
+        for s in scenes:
+            r = next((x for x in runs if x["network"] == name and x["scene"] == s), None)
+            if r is None:
+                cells.append("")
+            elif r["status"] != "ok":
+                cells.append(f"{r['status']}")
+            else:
+                cells.append(f"{100 * r['drift']:.1f}% / {r['volume_final']:.3f} / "
+                             f"{r['residual_median']:.2g}")
+        lines.append(f"| {name} | {'' if tr is None else f'{tr:.3f}'} | " + " | ".join(cells)
+                     + " |")
+    text = "\n".join(lines) + "\n"
+    path.write_text(text)
+    return text
+
+
+def plot_curves(runs, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenes = list(dict.fromkeys(r["scene"] for r in runs))
+    fig, axes = plt.subplots(1, len(scenes), figsize=(4.2 * len(scenes), 3.2), dpi=110,
+                             squeeze=False)
+    for ax, s in zip(axes[0], scenes):
+        for r in (x for x in runs if x["scene"] == s):
+            ax.plot(np.arange(len(r["volume_ratio"])), r["volume_ratio"], lw=1.2,
+                    label=r["network"], color="k" if r["network"] == "pcg" else None)
+        ax.set_title(s, fontsize=9)
+        ax.set_xlabel("frame")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("volume / initial volume")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,0 +1,54 @@
+"""The network's units: what its pressure-like inputs and its output are divided by.
+
+p_hat = p dt^2 / (rho dx^2) removes dt, dx and rho from the equation, not from the
+distribution: hydrostatic pressure at depth h is rho g h, so p_hat = g_hat * (h / dx)
+with g_hat = g dt^2 / dx, and a frame's p_hat grows with dt^2. A frame of the violent
+part of a simulation (small dt) then weighs 16-256x less in an MSE than a calm one,
+and a tank at rest (dt = the frame time) lies far outside what falling liquid shows.
+
+``units: gravity`` divides every input that scales like p_hat (p_prev and d_hat at
+the cell and its neighbours; beta2*'s |u*|^2 - |u|^2, which changes by the forces'
+g_hat per step) and the target by g_hat: the network then predicts pressure as a
+depth in cells, the same number at any dt. ``units: p_hat`` is the paper's choice
+(nothing divided). Training and the loop call the same ``to_units`` on the same
+float32 features, so the loop sees training's inputs bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+UNITS = ("p_hat", "gravity")
+DEFAULT_GRAVITY = 9.81  # every dataset before frames carried their own ``gravity``
+
+
+def pressure_columns(variant) -> np.ndarray:
+    """Feature columns that scale like p_hat (see learn/features.py for the order)."""
+    cols = [0] + [1 + 3 * d for d in range(6)] + [2 + 3 * d for d in range(6)]
+    if variant in ("beta1", "beta2"):
+        cols.append(19)  # div_0
+    if variant == "beta2":
+        cols.append(27)  # d_speed2
+    return np.array(sorted(cols), np.int64)
+
+
+def unit_scale(units, dt, dx, gravity=DEFAULT_GRAVITY) -> float:
+    """p_hat per network unit: 1 for ``p_hat``, g dt^2 / dx for ``gravity``."""
+    if units == "p_hat":
+        return 1.0
+    if units != "gravity":
+        raise ValueError(f"units={units!r}: one of {list(UNITS)}")
+    s = float(gravity) * float(dt) ** 2 / float(dx)
+    if not s > 0:
+        raise ValueError(f"units=gravity needs gravity > 0 and dt > 0 (gravity={gravity}, "
+                         f"dt={dt}): use a network trained with units=p_hat")
+    return s
+
+
+def to_units(x, variant, scale):
+    """Divide the pressure-like columns of the float32 features ``x`` by ``scale`` in
+    place; returns x."""
+    if scale != 1.0:
+        cols = pressure_columns(variant)
+        x[:, cols] *= np.float32(1.0 / scale)
+    return x

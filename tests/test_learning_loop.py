@@ -1,0 +1,200 @@
+"""Issue 13's learning path: gravity units, the mass fix, all substeps kept, the tank
+family, data from the network's own loop (DAgger), the learning-rate schedule."""
+
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from hydra import compose, initialize_config_dir
+
+from neuroflip.io.dataset import FrameReader, index_config, list_sims
+from neuroflip.learn.data import collate_frames, frame_sample
+from neuroflip.learn.features import VARIANTS, feature_names
+from neuroflip.learn.model import PressureModule, load_pressure_module
+from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT, NNSolver
+from neuroflip.learn.units import pressure_columns, unit_scale
+from neuroflip.pipeline.config import CONF_DIR, build_simulation
+from neuroflip.pipeline.train import train
+from neuroflip.sim.families import make_scene
+from neuroflip.sim.scene import SceneSpec
+from neuroflip.sim.simulation import RECORD_FIELDS
+
+BIN = os.path.dirname(sys.executable)
+GEN = shutil.which("neuroflip-generate") or os.path.join(BIN, "neuroflip-generate")
+DATA = shutil.which("neuroflip-data") or os.path.join(BIN, "neuroflip-data")
+
+
+def generate(tmp, name, *args):
+    out = tmp / f"{name}.h5"
+    p = subprocess.run([GEN, "preset=tiny", f"output={out}", f"hydra.run.dir={tmp / name}",
+                        "progress=false", *args], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return out
+
+
+@pytest.fixture(scope="module")
+def substeps_data(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("substeps")
+    return generate(tmp, "all", "preset.substeps=all"), generate(tmp, "last")
+
+
+def test_pressure_columns_are_the_pressure_like_features():
+    for variant in VARIANTS:
+        names = feature_names(variant)
+        got = {names[c] for c in pressure_columns(variant)}
+        want = {n for n in names if n.startswith(("p_prev", "div", "d_speed2"))}
+        assert got == want
+
+
+def test_gravity_units_make_hydrostatic_pressure_a_depth_in_cells(compose_sim_cfg):
+    """A resting tank's PCG pressure in gravity units is its depth in cells, whatever dt."""
+    sim = build_simulation(compose_sim_cfg("scene=hydrostatic", "resolution=16"),
+                           capture=RECORD_FIELDS)
+    for _ in range(3):
+        sim.advance_frame()
+    arrays, attrs = sim.frame_record()
+    s = unit_scale("gravity", attrs["dt"], attrs["dx"], attrs["gravity"])
+    assert s == pytest.approx(9.81 * attrs["dt"] ** 2 / attrs["dx"])
+    raw = frame_sample("beta2", arrays, attrs)
+    g = frame_sample("beta2", arrays, attrs, units="gravity")
+    np.testing.assert_allclose(g["p"], raw["p"] / s, rtol=1e-6)
+    np.testing.assert_allclose(g["div"], raw["div"] / s, rtol=1e-6)
+    cols = pressure_columns("beta2")
+    other = np.setdiff1d(np.arange(raw["x"].shape[1]), cols)
+    np.testing.assert_array_equal(g["x"][:, other], raw["x"][:, other])
+    np.testing.assert_allclose(g["x"][:, cols], raw["x"][:, cols] / s, rtol=1e-6, atol=1e-12)
+    # the bottom cell's pressure is its depth in cells: 0.5 m of water, its centre half a
+    # cell above the floor
+    want = 0.5 / attrs["dx"] - 0.5
+    assert float(np.max(g["p"])) == pytest.approx(want, abs=0.1)
+
+
+def test_network_in_gravity_units_in_the_loop_matches_training_path(compose_sim_cfg, tmp_path):
+    """A gravity-units checkpoint: the loop divides its inputs and multiplies its output by
+    g dt^2 / dx exactly as training's samples do."""
+    torch.manual_seed(0)
+    m = PressureModule(features="beta2", units="gravity")
+    ckpt = tmp_path / "g.ckpt"
+    torch.save({"hyper_parameters": dict(m.hparams), "state_dict": m.state_dict()}, ckpt)
+    solver = NNSolver(checkpoint=str(ckpt), warmup_frames=2, max_residual=1e9)
+    assert solver.units == "gravity"
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver,
+                           capture=RECORD_FIELDS)
+    for _ in range(3):
+        sim.advance_frame()
+    arrays, attrs = sim.frame_record()
+    s = unit_scale("gravity", attrs["dt"], attrs["dx"], attrs["gravity"])
+    batch = collate_frames([dict(frame_sample("beta2", arrays, attrs, units="gravity"),
+                                 name="f")])
+    with torch.inference_mode():
+        p_module = load_pressure_module(str(ckpt))(batch["x"]).double().numpy() * s
+    np.testing.assert_allclose(sim.last_result.p, p_module, rtol=1e-5, atol=1e-9)
+
+
+def test_mass_fix_zeroes_each_open_regions_net_flux(compose_sim_cfg):
+    sim = build_simulation(compose_sim_cfg("scene=two_balls", "resolution=16"),
+                           capture=RECORD_FIELDS)
+    sim.advance_frame()
+    s = sim.last_system
+    rng = np.random.default_rng(0)
+    p = sim.last_result.p + 0.1 * rng.standard_normal(s.n) * np.abs(sim.last_result.p).max()
+    q = p.copy()
+    shift = s.conserve_volume(q)
+    r = s.d_hat - s.laplacian(q)
+    for region in range(len(s.counts)):
+        cells = s.label == region
+        if s.singular[region]:
+            assert abs(q[cells].mean()) < 1e-12
+        else:
+            assert abs(r[cells].sum()) <= 1e-10 * np.abs(s.d_hat).sum()
+        np.testing.assert_allclose(q[cells] - p[cells], shift[region])  # one constant
+    before = s.d_hat - s.laplacian(p)
+    assert abs(before.sum()) > 1e3 * abs(r.sum())
+
+
+def test_mass_fix_in_the_loop(compose_sim_cfg):
+    solver = NNSolver(warmup_frames=1, mass_fix=True)
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
+    for _ in range(3):
+        sim.advance_frame()
+    s = sim.last_system
+    r = s.d_hat - s.laplacian(sim.last_result.p)
+    for region in np.flatnonzero(~s.singular):
+        assert abs(r[s.label == region].sum()) <= 1e-9 * max(np.abs(s.d_hat).sum(), 1e-30)
+
+
+def test_all_substeps_are_stored_and_meet_the_tolerance(substeps_data):
+    every, last = substeps_data
+    sims_all, sims_last = list_sims(every), list_sims(last)
+    n_all = sum(len(s.frames) for s in sims_all)
+    n_last = sum(len(s.frames) for s in sims_last)
+    assert n_all > n_last  # the same simulations, several substeps per stored frame
+    reader = FrameReader()
+    for s_all, s_last in zip(sims_all, sims_last):
+        assert all("_" in f for f in s_all.frames)
+        # the last substep of each stored frame is the record the paper's setting keeps
+        for f in s_last.frames:
+            subs = sorted(x for x in s_all.frames if x.startswith(f + "_"))
+            assert subs, (s_all.name, f)
+            a, _ = reader.read(s_all, subs[-1], ("p",))
+            b, _ = reader.read(s_last, f, ("p",))
+            np.testing.assert_array_equal(a["p"], b["p"])
+    c = subprocess.run([DATA, "check", str(every), "--no-progress"], capture_output=True,
+                       text=True)
+    assert c.returncode == 0, c.stdout + c.stderr
+
+
+def test_tank_family_is_deterministic_and_valid():
+    for seed in range(12):
+        a = make_scene("tank", seed, 24, 10)
+        assert a == make_scene("tank", seed, 24, 10)
+        SceneSpec.from_dict(a)
+    motions = [make_scene("tank", s, 24, 10)["motion"] for s in range(40)]
+    assert any(m is None for m in motions) and any(m is not None for m in motions)
+
+
+def test_dagger_data_holds_the_networks_states_with_pcg_targets(tmp_path):
+    out = generate(tmp_path, "dagger", "driver.name=nn", f"driver.checkpoint={DEFAULT_CHECKPOINT}",
+                   "driver.warmup_frames=2", "preset.frames=12",
+                   "preset.families=[free_fall]")
+    cfg = yaml.safe_load(index_config(out))
+    assert cfg["driver"]["name"] == "nn"
+    sims = list_sims(out)
+    assert sims and all(s.frames for s in sims)
+    c = subprocess.run([DATA, "check", str(out), "--no-progress"], capture_output=True,
+                       text=True)
+    assert c.returncode == 0, c.stdout + c.stderr  # every target is PCG's, at tolerance
+    # after the warm-up the states are the network's: p_prev is not PCG's previous solve
+    reader = FrameReader()
+    a, _ = reader.read(sims[0], sims[0].frames[-1], ("p", "p_prev", "flags"))
+    fluid = a["flags"] == 1
+    assert np.abs(a["p_prev"][fluid] - a["p"][fluid]).max() > 1e-4 * np.abs(a["p"]).max()
+    # a dataset made by PCG is a different dataset: refused without overwrite
+    p = subprocess.run([GEN, "preset=tiny", f"output={out}", "preset.frames=12",
+                        "preset.families=[free_fall]", f"hydra.run.dir={tmp_path / 'again'}",
+                        "progress=false"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and "driver" in p.stderr
+
+
+def test_cosine_schedule_and_gravity_units_train(substeps_data, tmp_path):
+    every, _ = substeps_data
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        cfg = compose("train", overrides=[
+            f"data.path={every}", f"run_dir={tmp_path}", "data.num_workers=0",
+            "trainer.max_epochs=3", "+trainer.limit_train_batches=3",
+            "+trainer.limit_val_batches=2", "+trainer.limit_test_batches=2",
+            "trainer.enable_progress_bar=false", "trainer.log_every_n_steps=1",
+            "model.units=gravity", "model.lr_schedule=cosine", "data.p_prev_noise=0.05",
+            "callbacks.model_checkpoint.monitor=val/rel_residual"])
+    out = train(cfg, tmp_path)
+    assert np.isfinite(out["metrics"]["test/rel_residual"])
+    ck = torch.load(out["last_checkpoint"], weights_only=False)
+    assert ck["hyper_parameters"]["units"] == "gravity"
+    lr = ck["optimizer_states"][0]["param_groups"][0]["lr"]
+    assert lr < 1e-3  # annealed from model.lr
+    assert ck["lr_schedulers"]  # resumable: the schedule's state is in last.ckpt
