@@ -127,6 +127,8 @@ loop:                # neuroflip-bench task=loop: networks in the loop against P
   mass_fix: [false]  # each network with each setting (solver.mass_fix)
   pcg: true          # PCG on every scene too: the reference the targets compare with
   only: null         # a subset of the scenes below by name, e.g. [dam_obstacles_off]
+  test_data: null    # a dataset: every network's mean relative residual on its test split
+  test_frames: 120   # (up to this many test frames, spread through it)
   scenes:            # sim: overrides of sim.* (the raw network's items: the correction off, seeding jittered as the
                      # README says belongs with it; PCG then drifts 6.7% on dam_obstacles, not 21%)
     - {name: dam_obstacles_off, scene: dam_obstacles, resolution: 48, frames: 200, sim: {volume_correction: false, jitter: 1.0}}

@@ -74,23 +74,27 @@ def test_gravity_units_make_hydrostatic_pressure_a_depth_in_cells(compose_sim_cf
     assert float(np.max(g["p"])) == pytest.approx(want, abs=0.1)
 
 
-def test_network_in_gravity_units_in_the_loop_matches_training_path(compose_sim_cfg, tmp_path):
-    """A gravity-units checkpoint: the loop divides its inputs and multiplies its output by
-    g dt^2 / dx exactly as training's samples do."""
+@pytest.mark.parametrize("units", ["gravity", "frame"])
+def test_network_in_its_units_in_the_loop_matches_training_path(compose_sim_cfg, tmp_path,
+                                                                units):
+    """A checkpoint in gravity or frame units: the loop divides its inputs and multiplies
+    its output by the scale exactly as training's samples do."""
     torch.manual_seed(0)
-    m = PressureModule(features="beta2", units="gravity")
+    m = PressureModule(features="beta2", units=units)
     ckpt = tmp_path / "g.ckpt"
     torch.save({"hyper_parameters": dict(m.hparams), "state_dict": m.state_dict()}, ckpt)
     solver = NNSolver(checkpoint=str(ckpt), warmup_frames=2, max_residual=1e9)
-    assert solver.units == "gravity"
+    assert solver.units == units
     sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver,
                            capture=RECORD_FIELDS)
     for _ in range(3):
         sim.advance_frame()
     arrays, attrs = sim.frame_record()
-    s = unit_scale("gravity", attrs["dt"], attrs["dx"], attrs["gravity"])
-    batch = collate_frames([dict(frame_sample("beta2", arrays, attrs, units="gravity"),
-                                 name="f")])
+    s = unit_scale(units, attrs["dt"], attrs["dx"], attrs["gravity"], sim.last_system.d_hat)
+    assert s != 1.0
+    sample = frame_sample("beta2", arrays, attrs, units=units)
+    np.testing.assert_allclose(sample["div"] * s, sim.last_system.d_hat, rtol=1e-6)
+    batch = collate_frames([dict(sample, name="f")])
     with torch.inference_mode():
         p_module = load_pressure_module(str(ckpt))(batch["x"]).double().numpy() * s
     np.testing.assert_allclose(sim.last_result.p, p_module, rtol=1e-5, atol=1e-9)

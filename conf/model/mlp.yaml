@@ -4,6 +4,6 @@ layers: 4
 width_mult: 2
 lr: 1.0e-3           # Adam
 weight_decay: 0.0
-units: p_hat         # p_hat (the paper) or gravity: pressure-like inputs and the target / (g dt^2 / dx)
+units: p_hat         # p_hat (the paper), gravity (pressure-like inputs and the target / (g dt^2 / dx)) or frame (/ the frame's rms d_hat); learn/units.py
 lr_schedule: constant  # constant or cosine (lr -> lr * lr_min_ratio over max_epochs)
 lr_min_ratio: 0.01

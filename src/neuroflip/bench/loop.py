@@ -36,7 +36,7 @@ log = logging.getLogger("neuroflip.bench")
 
 def run_scene(cfg, entry, solver, progress=False):
     c = with_sim(with_scene(cfg, str(entry.scene), "loop.scenes"),
-                 OmegaConf.to_container(entry.get("sim") or {}))
+                 OmegaConf.to_container(entry.sim) if entry.get("sim") else {})
     OmegaConf.update(c, "resolution", int(entry.resolution))
     OmegaConf.update(c, "frames", int(entry.frames))
     sim = build_simulation(c, solver=solver)
@@ -80,6 +80,28 @@ def training_metrics(ckpt):
         return {}
 
 
+def test_residual(ckpt, path, max_frames=120):
+    """Mean per-frame relative residual of a network on the test split of ``path`` (up to
+    ``max_frames`` frames spread through it): the same test frames for every network."""
+    import torch
+
+    from neuroflip.io.dataset import list_sims
+    from neuroflip.learn.data import FrameDataset, collate_frames
+    from neuroflip.learn.model import frame_losses, load_pressure_module
+    from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT
+
+    m = load_pressure_module(str(ckpt or DEFAULT_CHECKPOINT))
+    ds = FrameDataset([s for s in list_sims(path) if s.split == "test"], m.hparams.features,
+                      m.hparams.get("units", "p_hat"))
+    idx = np.unique(np.linspace(0, len(ds) - 1, min(len(ds), max_frames)).astype(int))
+    rel = []
+    with torch.inference_mode():
+        for i in idx:
+            b = collate_frames([ds[int(i)]])
+            rel.append(float(frame_losses(m(b["x"]), b)[2].mean()))
+    return statistics.fmean(rel) if rel else float("nan")
+
+
 def network_solver(cfg, ckpt, mass_fix):
     opts = {**solver_conf("nn"), **{k: v for k, v in OmegaConf.to_container(
         cfg.nn, resolve=True).items() if k != "guard_bound"}}
@@ -112,14 +134,19 @@ def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
                 runs.append({"network": name, "checkpoint": ckpt, "mass_fix": bool(fix),
                              "scene": str(e.name), **m})
                 _print(runs[-1])
+    common = {}
+    if lp.get("test_data"):  # every network on the same test frames
+        for label, ckpt in nets.items():
+            common[label] = test_residual(ckpt, lp.test_data, int(lp.get("test_frames", 120)))
+            print(f"{label:28s} test rel. residual on {lp.test_data}: {common[label]:.4f}")
     targets = []
     for name in dict.fromkeys(r["network"] for r in runs if r["network"] != "pcg"):
         got = {r["scene"]: r for r in runs if r["network"] == name}
         targets += scene_targets(name, got, pcg)
-    table = write_table(runs, nets, run_dir / "loop.md")
+    table = write_table(runs, nets, run_dir / "loop.md", common, lp.get("test_data"))
     plot_curves(runs, run_dir / "loop_volume.png")
     print(table)
-    return {"runs": runs, "targets": targets,
+    return {"runs": runs, "targets": targets, "test_residual": common,
             "training": {k: training_metrics(v) for k, v in nets.items()}}
 
 
@@ -158,11 +185,13 @@ def scene_targets(name, got, pcg):
     return t
 
 
-def write_table(runs, nets, path):
+def write_table(runs, nets, path, common=None, test_data=None):
     scenes = list(dict.fromkeys(r["scene"] for r in runs))
     names = list(dict.fromkeys(r["network"] for r in runs))
-    train = {k: training_metrics(v) for k, v in nets.items()}
-    head = "| network | test rel. residual | " + " | ".join(
+    train = {k: {"test/rel_residual": common[k]} if common else training_metrics(v)
+             for k, v in nets.items()}
+    what = f"test rel. residual ({test_data})" if common else "test rel. residual (own run)"
+    head = f"| network | {what} | " + " | ".join(
         f"{s}: drift / final / median res." for s in scenes) + " |"
     lines = [head, "|" + "---|" * (2 + len(scenes))]
     for name in names:

@@ -18,9 +18,11 @@ from neuroflip.learn.operator import frame_system
 from neuroflip.learn.units import DEFAULT_GRAVITY, UNITS, to_units, unit_scale
 
 
-def frame_scale(units, attrs):
-    """p_hat per network unit for a frame record (learn/units.py)."""
-    return unit_scale(units, attrs["dt"], attrs["dx"], attrs.get("gravity", DEFAULT_GRAVITY))
+def frame_scale(units, attrs, d_hat=None):
+    """p_hat per network unit for a frame record (learn/units.py); ``d_hat``: its FLUID
+    cells' d_hat (``units=frame``)."""
+    return unit_scale(units, attrs["dt"], attrs["dx"], attrs.get("gravity", DEFAULT_GRAVITY),
+                      d_hat)
 
 
 def frame_sample(variant, arrays, attrs, units="p_hat", p_prev_noise=0.0, rng=None):
@@ -39,7 +41,7 @@ def frame_sample(variant, arrays, attrs, units="p_hat", p_prev_noise=0.0, rng=No
         pp[cells[:, 0], cells[:, 1], cells[:, 2]] += noise.astype(np.float32)
         arrays = {**arrays, "p_prev": pp}
     x = build_features(variant, cells, arrays)
-    s = frame_scale(units, attrs)
+    s = frame_scale(units, attrs, d_hat)
     to_units(x, variant, s)
     return {"x": x, "p": (p / s).astype(np.float32), "div": (d_hat / s).astype(np.float32),
             "nbr": nbr.astype(np.int64), "diag": diag.astype(np.float32)}

@@ -126,7 +126,8 @@ class NNSolver(PressureSolver):
         t0 = time.perf_counter()
         x = self.features(system)
         try:
-            scale = unit_scale(self.units, system.dt, system.dx, system.gravity)
+            scale = unit_scale(self.units, system.dt, system.dx, system.gravity,
+                               system.d_hat if self.units == "frame" else None)
         except ValueError as e:
             raise SimulationError(system.frame + 1, "pressure solve (nn)", system.gravity,
                                   str(e)) from None

@@ -10,15 +10,26 @@ and a tank at rest (dt = the frame time) lies far outside what falling liquid sh
 the cell and its neighbours; beta2*'s |u*|^2 - |u|^2, which changes by the forces'
 g_hat per step) and the target by g_hat: the network then predicts pressure as a
 depth in cells, the same number at any dt. ``units: p_hat`` is the paper's choice
-(nothing divided). Training and the loop call the same ``to_units`` on the same
-float32 features, so the loop sees training's inputs bit for bit.
+(nothing divided).
+
+``units: frame`` divides the same inputs and the target by the frame's own rms of
+d_hat over its FLUID cells. The system L p = d is linear, so p(lambda d, lambda p_prev)
+= lambda p(d, p_prev): with this scale the network is exactly equivariant to the
+system's magnitude, whatever sets it (gravity, an impact, the volume correction's
+source, which does not scale with dt^2). Gravity units are not: where velocities grow,
+dt shrinks, g_hat with it, and the inputs in gravity units grow as 1/dt -- a network
+that errs feeds its own error (measured: the gravity-units network of the ablation
+blew up in every free_fall scene with the volume correction on).
+
+Training and the loop call the same ``to_units`` on the same float32 features, so the
+loop sees training's inputs bit for bit.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-UNITS = ("p_hat", "gravity")
+UNITS = ("p_hat", "gravity", "frame")
 DEFAULT_GRAVITY = 9.81  # every dataset before frames carried their own ``gravity``
 
 
@@ -32,10 +43,20 @@ def pressure_columns(variant) -> np.ndarray:
     return np.array(sorted(cols), np.int64)
 
 
-def unit_scale(units, dt, dx, gravity=DEFAULT_GRAVITY) -> float:
-    """p_hat per network unit: 1 for ``p_hat``, g dt^2 / dx for ``gravity``."""
+FRAME_FLOOR = 1e-12  # a frame with d_hat ~ 0 everywhere keeps p_hat units (p ~ 0 anyway)
+
+
+def unit_scale(units, dt, dx, gravity=DEFAULT_GRAVITY, d_hat=None) -> float:
+    """p_hat per network unit: 1 for ``p_hat``, g dt^2 / dx for ``gravity``, the rms of
+    the FLUID cells' d_hat for ``frame``."""
     if units == "p_hat":
         return 1.0
+    if units == "frame":
+        if d_hat is None:
+            raise ValueError("units=frame needs the frame's d_hat")
+        d = np.asarray(d_hat, dtype=np.float64)
+        rms = float(np.sqrt(np.mean(d * d))) if d.size else 0.0
+        return rms if rms > FRAME_FLOOR else 1.0
     if units != "gravity":
         raise ValueError(f"units={units!r}: one of {list(UNITS)}")
     s = float(gravity) * float(dt) ** 2 / float(dx)
