@@ -126,6 +126,7 @@ loop:                # neuroflip-bench task=loop: networks in the loop against P
   networks: {}       # label: checkpoint (null = the shipped network); none given = the shipped one
   mass_fix: [false]  # each network with each setting (solver.mass_fix)
   pcg: true          # PCG on every scene too: the reference the targets compare with
+  reuse: true        # keep each run in RUN_DIR/runs/ and measure again only what changed (checkpoint, scene)
   only: null         # a subset of the scenes below by name, e.g. [dam_obstacles_off]
   test_data: null    # a dataset: every network's mean relative residual on its test split
   test_frames: 120   # (up to this many test frames, spread through it)

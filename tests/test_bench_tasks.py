@@ -104,3 +104,23 @@ def test_volume_task_compares_the_settings(tmp_path):
                       "corrected"}
     assert len(r["corrected"]["volume_ratio"]) == 6 and r["corrected"]["front"][0] > 0
     assert (out / "volume.png").is_file()
+
+
+def test_loop_task_measures_each_network_once_per_run_dir(tmp_path):
+    """task=loop on a toy scene: PCG and the shipped network, a table, a target per
+    acceptance item it ran, and a second call into the same run directory keeps every
+    run it already measured (the ablation's table grows one network at a time)."""
+    scene = ("loop.scenes=[{name: dam_obstacles_off, scene: dam_obstacles, resolution: 16, "
+             "frames: 3, sim: {volume_correction: false, jitter: 1.0}}]")
+    out, text = bench(tmp_path, "task=loop", scene)
+    res = json.loads((out / "loop.json").read_text())
+    assert [(r["network"], r["scene"]) for r in res["runs"]] == [
+        ("pcg", "dam_obstacles_off"), ("shipped", "dam_obstacles_off")]
+    assert all(r["status"] == "ok" and len(r["volume_ratio"]) == 4 for r in res["runs"])
+    assert "shipped_dam_obstacles_off_drift_minus_pcg" in text
+    assert (out / "loop.md").exists() and (out / "loop_volume.png").exists()
+    assert "kept from an earlier call" not in text
+    _, again = bench(tmp_path, "task=loop", scene)
+    assert again.count("kept from an earlier call") == 2
+    res2 = json.loads((out / "loop.json").read_text())
+    assert [r["volume_ratio"] for r in res2["runs"]] == [r["volume_ratio"] for r in res["runs"]]

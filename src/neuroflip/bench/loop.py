@@ -7,6 +7,11 @@ max |V/V0 - 1|), the median and worst relative residual, the mean |div| and the
 solve time. The test split's relative residual is read from the network's training
 run (``metrics.json`` beside its ``checkpoints/``), so one table holds both halves of
 an ablation row. Targets (issue 13's acceptance) are printed per network.
+
+Every run's result is kept in ``RUN_DIR/runs/`` with what made it (checkpoint, its
+modification time, the scene entry); with ``loop.reuse`` a later call into the same
+run directory measures only what is new, so an ablation's table grows one network at a
+time and resumes where it was stopped.
 """
 
 from __future__ import annotations
@@ -102,6 +107,35 @@ def test_residual(ckpt, path, max_frames=120):
     return statistics.fmean(rel) if rel else float("nan")
 
 
+def _key(ckpt, what):
+    """What a cached result must match: the checkpoint (path and modification time) and
+    the scene entry or test set it was measured on."""
+    if ckpt:
+        p = Path(ckpt).resolve()
+        ck = [str(p), p.stat().st_mtime if p.exists() else None]
+    else:
+        ck = [None, None]
+    return {"checkpoint": ck, "what": what}
+
+
+def cached(run_dir, name, key, compute, reuse=True):
+    """``compute()``, or the result kept under ``run_dir/runs/name.json`` for ``key``."""
+    f = Path(run_dir) / "runs" / (name.replace("/", "_") + ".json")
+    if reuse and f.exists():
+        try:
+            kept = json.loads(f.read_text())
+            if kept.get("key") == json.loads(json.dumps(key)):
+                return kept["result"], True
+        except (OSError, ValueError, KeyError):
+            pass
+    result = compute()
+    f.parent.mkdir(parents=True, exist_ok=True)
+    tmp = f.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"key": key, "result": result}))
+    tmp.replace(f)
+    return result, False
+
+
 def network_solver(cfg, ckpt, mass_fix):
     opts = {**solver_conf("nn"), **{k: v for k, v in OmegaConf.to_container(
         cfg.nn, resolve=True).items() if k != "guard_bound"}}
@@ -118,26 +152,35 @@ def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
         raise ConfigError("loop.only", list(lp.only), f"names from "
                           f"{[str(e.name) for e in lp.scenes]}")
     nets = dict(OmegaConf.to_container(lp.networks, resolve=True) or {}) or {"shipped": None}
+    reuse = bool(lp.get("reuse", True))
     runs = []
     pcg = {}
+
+    def measure(name, ckpt, fix, e, make_solver):
+        key = _key(ckpt, {"entry": OmegaConf.to_container(e, resolve=True), "mass_fix": fix})
+        m, kept = cached(run_dir, f"{name}__{e.name}", key,
+                         lambda: run_scene(cfg, e, make_solver(), cfg.progress), reuse)
+        runs.append({"network": name, "checkpoint": ckpt, "mass_fix": bool(fix),
+                     "scene": str(e.name), **m})
+        _print(runs[-1], kept)
+        return m
+
     if lp.get("pcg", True):
         for e in scenes:
-            m = run_scene(cfg, e, solver_from_config(solver_conf("pcg")), cfg.progress)
-            pcg[str(e.name)] = m
-            runs.append({"network": "pcg", "mass_fix": False, "scene": str(e.name), **m})
-            _print(runs[-1])
+            pcg[str(e.name)] = measure("pcg", None, False, e,
+                                       lambda: solver_from_config(solver_conf("pcg")))
     for label, ckpt in nets.items():
         for fix in lp.mass_fix:
             name = label + ("+mass_fix" if fix else "")
             for e in scenes:
-                m = run_scene(cfg, e, network_solver(cfg, ckpt, fix), cfg.progress)
-                runs.append({"network": name, "checkpoint": ckpt, "mass_fix": bool(fix),
-                             "scene": str(e.name), **m})
-                _print(runs[-1])
+                measure(name, ckpt, fix, e, lambda c=ckpt, f=fix: network_solver(cfg, c, f))
     common = {}
     if lp.get("test_data"):  # every network on the same test frames
         for label, ckpt in nets.items():
-            common[label] = test_residual(ckpt, lp.test_data, int(lp.get("test_frames", 120)))
+            n = int(lp.get("test_frames", 120))
+            common[label], _ = cached(
+                run_dir, f"{label}__test", _key(ckpt, [str(lp.test_data), n]),
+                lambda c=ckpt, n=n: test_residual(c, lp.test_data, n), reuse)
             print(f"{label:28s} test rel. residual on {lp.test_data}: {common[label]:.4f}")
     targets = []
     for name in dict.fromkeys(r["network"] for r in runs if r["network"] != "pcg"):
@@ -150,11 +193,11 @@ def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
             "training": {k: training_metrics(v) for k, v in nets.items()}}
 
 
-def _print(r):
+def _print(r, kept=False):
     print(f"{r['network']:28s} {r['scene']:20s} {r['status']:10s} volume "
           f"{r['volume_min']:.3f}..{r['volume_max']:.3f} final {r['volume_final']:.3f} "
           f"drift {100 * r['drift']:.1f}%  residual median {r['residual_median']:.3g}  "
-          f"solve {r['solve_ms']:.1f} ms/frame")
+          f"solve {r['solve_ms']:.1f} ms/frame" + ("  (kept from an earlier call)" if kept else ""))
     sys.stdout.flush()
 
 
