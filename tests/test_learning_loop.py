@@ -165,9 +165,9 @@ def test_tank_family_is_deterministic_and_valid():
 def test_dagger_data_holds_the_networks_states_with_pcg_targets(tmp_path):
     out = generate(tmp_path, "dagger", "driver.name=nn", f"driver.checkpoint={DEFAULT_CHECKPOINT}",
                    "driver.warmup_frames=2", "preset.frames=12",
-                   "preset.families=[free_fall]")
+                   "preset.families=[free_fall]", "driver.fallback=pcg")
     cfg = yaml.safe_load(index_config(out))
-    assert cfg["driver"]["name"] == "nn"
+    assert cfg["driver"]["name"] == "nn" and cfg["driver"]["fallback"] == "pcg"
     sims = list_sims(out)
     assert sims and all(s.frames for s in sims)
     c = subprocess.run([DATA, "check", str(out), "--no-progress"], capture_output=True,
@@ -202,3 +202,50 @@ def test_cosine_schedule_and_gravity_units_train(substeps_data, tmp_path):
     lr = ck["optimizer_states"][0]["param_groups"][0]["lr"]
     assert lr < 1e-3  # annealed from model.lr
     assert ck["lr_schedulers"]  # resumable: the schedule's state is in last.ckpt
+
+
+def test_train_sims_subset_takes_families_in_turn():
+    """data.train_sims (the data-scale curve): the first N training simulations, one
+    family after the other, the validation and test splits whole."""
+    from pathlib import Path
+
+    from neuroflip.io.dataset import SimInfo
+    from neuroflip.learn.data import DatasetError, subset_train_sims
+
+    sims = [SimInfo(Path(f"{f}_{i}.h5"), f"{f}_{i}", f, i, "train" if i < 3 else "val")
+            for f in ("free_fall", "dam_break", "tank") for i in range(4)]
+    keep = subset_train_sims(sims, 4)
+    train = [s.name for s in keep if s.split == "train"]
+    assert sorted(train) == ["dam_break_0", "dam_break_1", "free_fall_0", "tank_0"]
+    assert sum(s.split == "val" for s in keep) == 3
+    assert len(subset_train_sims(sims, 100)) == len(sims)
+    with pytest.raises(DatasetError):
+        subset_train_sims(sims, 0)
+
+
+def test_frame_normalised_loss_weighs_frames_by_relative_error():
+    """loss.normalize=frame: a frame scaled by any factor (target, d_hat and prediction
+    alike) contributes the same L_p and L_d; the relative residual is L_d's frame mean."""
+    from neuroflip.learn.model import frame_losses
+
+    g = torch.Generator().manual_seed(0)
+    n = 50
+    nbr = torch.full((n, 6), -1, dtype=torch.int64)
+    nbr[1:, 0] = torch.arange(n - 1)
+    nbr[:-1, 1] = torch.arange(1, n)
+    diag = torch.full((n,), 6.0)
+    p, div, pred = (torch.randn(n, generator=g, dtype=torch.float64) for _ in range(3))
+
+    def batch(c):
+        return {"p": c * p, "div": c * div, "nbr": nbr, "diag": diag,
+                "frame": torch.zeros(n, dtype=torch.int64)}
+
+    a = frame_losses(pred, batch(1.0), "frame")
+    b = frame_losses(1e3 * pred, batch(1e3), "frame")
+    for x, y in zip(a, b):
+        torch.testing.assert_close(x, y)
+    torch.testing.assert_close(a[1].mean().sqrt(), a[2][0])
+    raw = frame_losses(1e3 * pred, batch(1e3))
+    torch.testing.assert_close(raw[0], 1e6 * a[0] * (p ** 2).mean())
+    with pytest.raises(ValueError):
+        frame_losses(pred, batch(1.0), "cells")

@@ -122,6 +122,24 @@ def feature_statistics(dataset, max_frames=200):
             float(np.sqrt(p2 / cnt)) or 1.0)
 
 
+def subset_train_sims(sims, n):
+    """The first ``n`` training simulations, taken from the families in turn (each
+    family's in name order), so that a data-scale curve's smaller points hold every
+    family; validation and test splits are kept whole."""
+    if n < 1:
+        raise DatasetError(f"data.train_sims={n}: at least 1")
+    by_family = {}
+    for s in sorted((s for s in sims if s.split == "train"), key=lambda s: (s.family, str(s.path))):
+        by_family.setdefault(s.family, []).append(s)
+    order = []
+    while any(by_family.values()):
+        for fam in sorted(by_family):
+            if by_family[fam]:
+                order.append(by_family[fam].pop(0))
+    keep = {id(s) for s in order[:n]}
+    return [s for s in sims if s.split != "train" or id(s) in keep]
+
+
 def _single_threaded_worker(_):
     """Loader workers share the machine with the training process: one thread each."""
     import numba
@@ -132,8 +150,9 @@ def _single_threaded_worker(_):
 
 class FrameDataModule(L.LightningDataModule):
     def __init__(self, path, variant, batch_frames=1, num_workers=0, stats_frames=200,
-                 shuffle=True, units="p_hat", p_prev_noise=0.0):
+                 shuffle=True, units="p_hat", p_prev_noise=0.0, train_sims=None):
         super().__init__()
+        self.train_sims = None if train_sims is None else int(train_sims)
         check_variant(variant)
         self.path, self.variant = path, variant
         self.units, self.p_prev_noise = units, float(p_prev_noise)
@@ -149,6 +168,8 @@ class FrameDataModule(L.LightningDataModule):
         if not sims:
             raise DatasetError(f"{self.path}: no simulations")
         self._check_fields(sims[0])
+        if self.train_sims is not None:
+            sims = subset_train_sims(sims, self.train_sims)
         # noise on the training split only: validation and test see PCG's p_prev
         self.splits = {k: FrameDataset([s for s in sims if s.split == k], self.variant,
                                        self.units, self.p_prev_noise if k == "train" else 0.0)
@@ -186,6 +207,11 @@ class FrameDataModule(L.LightningDataModule):
 
     def test_dataloader(self):
         return self._loader("test", False)
+
+    @property
+    def train_samples(self):
+        """FLUID-cell samples in the training split (from the simulations' own counts)."""
+        return sum(int(s.attrs.get("fluid_samples", 0)) for s in self.splits["train"].sims)
 
     @property
     def dim(self):

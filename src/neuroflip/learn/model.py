@@ -49,15 +49,31 @@ def n_parameters(module):
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
 
 
-def frame_losses(pred, batch):
-    """Per-cell L_p, L_d and per-frame relative residual of the predicted pressure."""
+LOSS_NORMS = ("none", "frame")
+
+
+def frame_losses(pred, batch, norm="none"):
+    """Per-cell L_p, L_d and per-frame relative residual of the predicted pressure.
+
+    ``norm="frame"``: each cell's L_p divided by its frame's mean squared target and its
+    L_d by the frame's mean squared d_hat, so that every frame weighs by its relative
+    errors, whatever its scale (the relative residual squared is then L_d's frame mean).
+    """
     lp = (batch["p"] - pred) ** 2
     r = batch["div"] - apply_L(pred, batch["nbr"], batch["diag"])
     ld = r ** 2
-    nf = int(batch["frame"].max()) + 1
-    rr = torch.zeros(nf, dtype=pred.dtype).index_add_(0, batch["frame"], ld.detach())
-    dd = torch.zeros(nf, dtype=pred.dtype).index_add_(0, batch["frame"], batch["div"] ** 2)
+    f = batch["frame"]
+    nf = int(f.max()) + 1
+    rr = torch.zeros(nf, dtype=pred.dtype).index_add_(0, f, ld.detach())
+    dd = torch.zeros(nf, dtype=pred.dtype).index_add_(0, f, batch["div"] ** 2)
     rel = torch.sqrt(rr / dd.clamp(min=1e-30))
+    if norm == "frame":
+        cnt = torch.zeros(nf, dtype=pred.dtype).index_add_(0, f, torch.ones_like(pred))
+        pp = torch.zeros(nf, dtype=pred.dtype).index_add_(0, f, batch["p"] ** 2)
+        lp = lp / (pp / cnt).clamp(min=1e-30)[f]
+        ld = ld / (dd / cnt).clamp(min=1e-30)[f]
+    elif norm != "none":
+        raise ValueError(f"loss.normalize={norm!r}: one of {list(LOSS_NORMS)}")
     return lp, ld, rel
 
 
@@ -66,8 +82,10 @@ class PressureModule(L.LightningModule):
 
     def __init__(self, features="beta2", activation="relu", layers=4, width_mult=2, w=1.0,
                  lr=1e-3, weight_decay=0.0, feat_mean=None, feat_std=None, p_scale=1.0,
-                 units="p_hat", lr_schedule="constant", lr_min_ratio=0.01):
+                 units="p_hat", lr_schedule="constant", lr_min_ratio=0.01, loss_norm="none"):
         super().__init__()
+        if loss_norm not in LOSS_NORMS:
+            raise ValueError(f"loss.normalize={loss_norm!r}: one of {list(LOSS_NORMS)}")
         check_variant(features)
         if units not in UNITS:
             raise ValueError(f"units={units!r}: one of {list(UNITS)}")
@@ -82,7 +100,7 @@ class PressureModule(L.LightningModule):
 
     def model_step(self, batch, stage):
         pred = self(batch["x"])
-        lp, ld, rel = frame_losses(pred, batch)
+        lp, ld, rel = frame_losses(pred, batch, self.hparams.get("loss_norm", "none"))
         l_p, l_d = lp.mean(), ld.mean()
         loss = l_p + self.hparams.w * l_d
         if not torch.isfinite(loss):
@@ -132,7 +150,7 @@ def load_pressure_module(path, map_location="cpu") -> PressureModule:
         hp = ckpt["hyper_parameters"]
         m = PressureModule(**{k: v for k, v in hp.items() if k in (
             "features", "activation", "layers", "width_mult", "w", "lr", "weight_decay",
-            "units", "lr_schedule", "lr_min_ratio")})
+            "units", "lr_schedule", "lr_min_ratio", "loss_norm")})
         m.load_state_dict(ckpt["state_dict"])
     except Exception as e:  # torch raises many types for a damaged file
         raise ValueError(f"checkpoint {path}: unreadable ({type(e).__name__}: {e})") from None
@@ -140,5 +158,5 @@ def load_pressure_module(path, map_location="cpu") -> PressureModule:
     return m
 
 
-__all__ = ["PressureMLP", "PressureModule", "n_parameters", "frame_losses",
+__all__ = ["PressureMLP", "PressureModule", "n_parameters", "frame_losses", "LOSS_NORMS",
            "load_pressure_module", "ACTIVATIONS"]

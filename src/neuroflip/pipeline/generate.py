@@ -58,8 +58,13 @@ def driver_config(cfg) -> dict:
     if not d.get("checkpoint"):
         raise ConfigError("driver.checkpoint", d.get("checkpoint"),
                           "the network that drives the simulations (a .ckpt path)")
-    return {k: d[k] for k in ("name", "checkpoint", "warmup_frames", "max_residual",
-                              "mass_fix") if k in d}
+    if d.get("fallback", "error") not in ("error", "pcg"):
+        raise ConfigError("driver.fallback", d.get("fallback"), "error or pcg")
+    keys = ("name", "checkpoint", "warmup_frames", "max_residual", "mass_fix", "fallback")
+    out = {k: d[k] for k in keys if k in d}
+    if out.get("fallback", "error") == "error":  # the default: datasets made before agree
+        out.pop("fallback", None)
+    return out
 
 
 # sim.* keys that change how fast frames are made, not what they hold (the kernels give

@@ -14,7 +14,13 @@ from omegaconf import DictConfig
 
 from neuroflip.learn.data import FrameDataModule
 from neuroflip.learn.features import VARIANTS
-from neuroflip.learn.model import ACTIVATIONS, LR_SCHEDULES, PressureModule, n_parameters
+from neuroflip.learn.model import (
+    ACTIVATIONS,
+    LOSS_NORMS,
+    LR_SCHEDULES,
+    PressureModule,
+    n_parameters,
+)
 from neuroflip.learn.units import UNITS
 
 log = logging.getLogger("neuroflip.train")
@@ -63,11 +69,18 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     schedule = cfg.model.get("lr_schedule", "constant")
     if schedule not in LR_SCHEDULES:
         raise TrainConfigError(f"model.lr_schedule={schedule!r}: one of {list(LR_SCHEDULES)}")
+    loss_norm = cfg.loss.get("normalize", "none")
+    if loss_norm not in LOSS_NORMS:
+        raise TrainConfigError(f"loss.normalize={loss_norm!r}: one of {list(LOSS_NORMS)}")
     noise = float(cfg.data.get("p_prev_noise", 0.0))
     if not noise >= 0:
         raise TrainConfigError(f"data.p_prev_noise={noise}: a number >= 0")
+    train_sims = cfg.data.get("train_sims")
+    if train_sims is not None and not (isinstance(train_sims, int) and train_sims >= 1):
+        raise TrainConfigError(f"data.train_sims={train_sims!r}: null or an integer >= 1")
     dm = FrameDataModule(cfg.data.path, variant, cfg.data.batch_frames, cfg.data.num_workers,
-                         cfg.data.stats_frames, units=units, p_prev_noise=noise)
+                         cfg.data.stats_frames, units=units, p_prev_noise=noise,
+                         train_sims=train_sims)
     dm.setup()
     mean, std, p_scale = dm.stats
     module = PressureModule(features=variant, activation=cfg.model.activation,
@@ -76,11 +89,13 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                             weight_decay=float(cfg.model.weight_decay),
                             feat_mean=mean, feat_std=std, p_scale=p_scale, units=units,
                             lr_schedule=schedule,
-                            lr_min_ratio=float(cfg.model.get("lr_min_ratio", 0.01)))
-    log.info("features=%s (dim %d), activation=%s, w=%g: %d parameters; %d/%d/%d frames",
-             variant, VARIANTS[variant], cfg.model.activation, cfg.loss.w,
-             n_parameters(module.net), len(dm.splits["train"]), len(dm.splits["val"]),
-             len(dm.splits["test"]))
+                            lr_min_ratio=float(cfg.model.get("lr_min_ratio", 0.01)),
+                            loss_norm=loss_norm)
+    log.info("features=%s (dim %d), activation=%s, w=%g: %d parameters; %d/%d/%d frames, "
+             "%d training simulations, %d training samples", variant, VARIANTS[variant],
+             cfg.model.activation, cfg.loss.w, n_parameters(module.net),
+             len(dm.splits["train"]), len(dm.splits["val"]), len(dm.splits["test"]),
+             len(dm.splits["train"].sims), dm.train_samples)
     callbacks = [instantiate(c) for c in cfg.callbacks.values()]
     logger = instantiate(cfg.logger)
     trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=logger,
@@ -100,7 +115,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     hp = {"features": variant, "w": float(cfg.loss.w), "activation": cfg.model.activation,
           "layers": int(cfg.model.layers), "lr": float(cfg.model.lr), "seed": int(cfg.seed),
           "units": units, "lr_schedule": schedule, "p_prev_noise": noise,
-          "parameters": n_parameters(module.net)}
+          "loss_norm": loss_norm,
+          "parameters": n_parameters(module.net), "train_sims": len(dm.splits["train"].sims),
+          "train_samples": dm.train_samples}
     final = {f"hp/{k.replace('/', '_')}": metrics[k] for k in
              ("val/loss", "val/rel_residual", "test/loss", "test/rel_residual", "test/L_p",
               "test/L_d") if k in metrics}
