@@ -109,12 +109,13 @@ def test_residual(ckpt, path, max_frames=120):
 
 def _key(ckpt, what):
     """What a cached result must match: the checkpoint (path and modification time) and
-    the scene entry or test set it was measured on."""
-    if ckpt:
-        p = Path(ckpt).resolve()
+    the scene entry or test set it was measured on (PCG: no checkpoint)."""
+    ck = [None, None]
+    if ckpt is not False:
+        from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT
+
+        p = Path(ckpt or DEFAULT_CHECKPOINT).resolve()
         ck = [str(p), p.stat().st_mtime if p.exists() else None]
-    else:
-        ck = [None, None]
     return {"checkpoint": ck, "what": what}
 
 
@@ -156,18 +157,18 @@ def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
     runs = []
     pcg = {}
 
-    def measure(name, ckpt, fix, e, make_solver):
+    def measure(name, ckpt, fix, e, make_solver):  # ckpt False: PCG
         key = _key(ckpt, {"entry": OmegaConf.to_container(e, resolve=True), "mass_fix": fix})
         m, kept = cached(run_dir, f"{name}__{e.name}", key,
                          lambda: run_scene(cfg, e, make_solver(), cfg.progress), reuse)
-        runs.append({"network": name, "checkpoint": ckpt, "mass_fix": bool(fix),
+        runs.append({"network": name, "checkpoint": ckpt or None, "mass_fix": bool(fix),
                      "scene": str(e.name), **m})
         _print(runs[-1], kept)
         return m
 
     if lp.get("pcg", True):
         for e in scenes:
-            pcg[str(e.name)] = measure("pcg", None, False, e,
+            pcg[str(e.name)] = measure("pcg", False, False, e,
                                        lambda: solver_from_config(solver_conf("pcg")))
     for label, ckpt in nets.items():
         for fix in lp.mass_fix:
