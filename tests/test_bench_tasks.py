@@ -124,3 +124,17 @@ def test_loop_task_measures_each_network_once_per_run_dir(tmp_path):
     assert again.count("kept from an earlier call") == 2
     res2 = json.loads((out / "loop.json").read_text())
     assert [r["volume_ratio"] for r in res2["runs"]] == [r["volume_ratio"] for r in res["runs"]]
+
+
+def test_loop_targets_a_stopped_run_meets_no_volume_bound():
+    from neuroflip.bench.loop import scene_targets
+
+    ok = {"status": "ok", "volume_min": 0.99, "volume_max": 1.01, "volume_final": 1.0,
+          "drift": 0.01}
+    stopped = {**ok, "status": "failed at frame 41 (cfl)", "drift": float("inf"),
+               "volume_final": float("nan")}
+    met = {t["name"]: t["met"] for t in scene_targets("x", {"ball_on": ok, "tank_off": ok}, {})}
+    assert all(met.values()) and len(met) == 4
+    met = {t["name"]: t["met"] for t in scene_targets(
+        "x", {"ball_on": stopped, "tank_off": stopped, "ball_off": stopped}, {})}
+    assert not any(met.values()) and len(met) == 5

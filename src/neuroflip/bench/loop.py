@@ -207,6 +207,10 @@ def scene_targets(name, got, pcg):
     t = []
     n = name.replace("+", "_")
 
+    def v(scene, key):  # a run that stopped meets no volume bound
+        r = got[scene]
+        return r[key] if r["status"] == "ok" else float("nan")
+
     def drift_vs_pcg(scene, slack):
         if scene in got and scene in pcg:
             t.append(target(f"{n}_{scene}_drift_minus_pcg", got[scene]["drift"] -
@@ -214,18 +218,17 @@ def scene_targets(name, got, pcg):
 
     drift_vs_pcg("dam_obstacles_off", 0.05)
     if "ball_off" in got:
-        t.append(target(f"{n}_ball_off_volume_final", got["ball_off"]["volume_final"], ">=",
-                        0.95))
+        t.append(target(f"{n}_ball_off_volume_final", v("ball_off", "volume_final"), ">=", 0.95))
     if "tank_off" in got:
-        t.append(target(f"{n}_tank_off_volume_min", got["tank_off"]["volume_min"], ">=", 0.9))
-        t.append(target(f"{n}_tank_off_volume_max", got["tank_off"]["volume_max"], "<=", 1.1))
+        t.append(target(f"{n}_tank_off_volume_min", v("tank_off", "volume_min"), ">=", 0.9))
+        t.append(target(f"{n}_tank_off_volume_max", v("tank_off", "volume_max"), "<=", 1.1))
     if "dam_break_default" in got and "dam_break_default" in pcg:
         a, b = got["dam_break_default"]["volume_final"], pcg["dam_break_default"]["volume_final"]
         t.append(target(f"{n}_dam_break_default_final_vs_pcg", abs(a - b) / b, "<=", 0.05))
     drift_vs_pcg("dam_obstacles_on", 0.02)
     if "ball_on" in got:
-        t.append(target(f"{n}_ball_on_volume_min", got["ball_on"]["volume_min"], ">=", 0.95))
-        t.append(target(f"{n}_ball_on_volume_max", got["ball_on"]["volume_max"], "<=", 1.05))
+        t.append(target(f"{n}_ball_on_volume_min", v("ball_on", "volume_min"), ">=", 0.95))
+        t.append(target(f"{n}_ball_on_volume_max", v("ball_on", "volume_max"), "<=", 1.05))
     return t
 
 
