@@ -2,7 +2,7 @@
 # Issue 13's ablation: one change at a time, each network measured in the loop
 # (neuroflip-bench task=loop) and on one common test split. Every stage is skipped when
 # its output exists, so the script resumes where it was stopped (data generation resumes
-# inside a dataset too). About 1.5 h on a 2-core machine; run nothing else beside it.
+# inside a dataset too). About 2 h on a 2-core machine (2026-12-15); run nothing else beside it.
 #   bash scripts/ablation_loop.sh            # everything, then the table
 #   STAGES="data r0" bash scripts/ablation_loop.sh
 set -euo pipefail
