@@ -12,7 +12,7 @@ OUT=${OUT:-outputs/ablation}
 EPOCHS=${EPOCHS:-10}
 MASS_FIX=${MASS_FIX:-"[false,true]"}   # the table: each network with and without the mass fix
 SCENES=${SCENES:-"[dam_obstacles_off,dam_obstacles_on]"}   # the table's scenes (conf/bench.yaml loop.scenes)
-STAGES=${STAGES:-"data r0 r1g r1f r1n r2 dagger1 r3 r3n dagger2 r4 r5 table"}
+STAGES=${STAGES:-"data r0 r1g r1f r1n r2 r2b dagger1 r3 r3n dagger2 r4 r5 table"}
 mkdir -p "$OUT"
 has() { [[ " $STAGES " == *" $1 "* ]]; }
 best() { ls "$OUT/$1"/checkpoints/best-*.ckpt | tail -1; }
@@ -40,6 +40,7 @@ has r1f && train r1_frame "data.path=$FF_DB" model.units=frame
 has r1n && train r1n_frame_norm "data.path=$FF_DB" model.units=frame loss.normalize=frame
 # step 3a: noise on p_prev (the cheap first step against covariate shift)
 has r2 && train r2_noise "data.path=$FF_DB" model.units=frame data.p_prev_noise=0.1
+has r2b && train r2b_noise03 "data.path=$FF_DB" model.units=frame data.p_prev_noise=0.3
 # step 3b: DAgger rounds: the last round's network drives the same scenes (the volume
 # correction on, and off with jittered seeding), PCG solves every stored system; the
 # next network trains on the PCG data and every round's data
@@ -74,7 +75,7 @@ has r4 && train r4_dagger2 "data.path=[${FF_DB:1:-1},$DG1,$DG2]" model.units=fra
 has r5 && train r5_tank "data.path=$D" model.units=frame loss.normalize=frame
 if has table; then
   nets="{shipped: null"
-  for n in r0_p_hat r1_gravity r1_frame r1n_frame_norm r2_noise r3_dagger1 r3n_dagger1_norm r4_dagger2 r5_tank; do
+  for n in r0_p_hat r1_gravity r1_frame r1n_frame_norm r2_noise r2b_noise03 r3_dagger1 r3n_dagger1_norm r4_dagger2 r5_tank; do
     [ -f "$OUT/$n/metrics.json" ] && nets="$nets, $n: $(best $n)"
   done
   nets="$nets}"
