@@ -27,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from neuroflip.bench.report import target
+from neuroflip.io.runs import write_json_atomic
 from neuroflip.pipeline.config import (
     build_simulation,
     solver_conf,
@@ -131,9 +132,7 @@ def cached(run_dir, name, key, compute, reuse=True):
             pass
     result = compute()
     f.parent.mkdir(parents=True, exist_ok=True)
-    tmp = f.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"key": key, "result": result}))
-    tmp.replace(f)
+    write_json_atomic(f, {"key": key, "result": result})
     return result, False
 
 
@@ -177,11 +176,11 @@ def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
                 measure(name, ckpt, fix, e, lambda c=ckpt, f=fix: network_solver(cfg, c, f))
     common = {}
     if lp.get("test_data"):  # every network on the same test frames
+        n = int(lp.get("test_frames", 120))
         for label, ckpt in nets.items():
-            n = int(lp.get("test_frames", 120))
             common[label], _ = cached(
                 run_dir, f"{label}__test", _key(ckpt, [str(lp.test_data), n]),
-                lambda c=ckpt, n=n: test_residual(c, lp.test_data, n), reuse)
+                lambda c=ckpt: test_residual(c, lp.test_data, n), reuse)
             print(f"{label:28s} test rel. residual on {lp.test_data}: {common[label]:.4f}")
     targets = []
     for name in dict.fromkeys(r["network"] for r in runs if r["network"] != "pcg"):
