@@ -33,6 +33,7 @@ def run(tmp_path, app, *args):
     ("neuroflip-simulate", ["solver=nn", "solver.checkpoint=/no/such.ckpt"],
      "solver.checkpoint='/no/such.ckpt'"),
     ("neuroflip-simulate", ["sim.free_surface=smooth"], "sim.free_surface='smooth'"),
+    ("neuroflip-simulate", ["solver=nn", "solver.mass_fix=bogus"], "solver.mass_fix='bogus'"),
     ("neuroflip-simulate", ["sim.volume_stiffness=2"], "sim.volume_stiffness=2"),
     ("neuroflip-evaluate", ["solvers=[/no/such.ckpt]", "progress=false"],
      "solver.checkpoint='/no/such.ckpt'"),

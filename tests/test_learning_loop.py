@@ -100,7 +100,8 @@ def test_network_in_its_units_in_the_loop_matches_training_path(compose_sim_cfg,
     np.testing.assert_allclose(sim.last_result.p, p_module, rtol=1e-5, atol=1e-9)
 
 
-def test_mass_fix_zeroes_each_open_regions_net_flux(compose_sim_cfg):
+@pytest.mark.parametrize("mode", ["shift", "surface"])
+def test_mass_fix_zeroes_each_open_regions_net_flux(compose_sim_cfg, mode):
     sim = build_simulation(compose_sim_cfg("scene=two_balls", "resolution=16"),
                            capture=RECORD_FIELDS)
     sim.advance_frame()
@@ -108,17 +109,34 @@ def test_mass_fix_zeroes_each_open_regions_net_flux(compose_sim_cfg):
     rng = np.random.default_rng(0)
     p = sim.last_result.p + 0.1 * rng.standard_normal(s.n) * np.abs(sim.last_result.p).max()
     q = p.copy()
-    shift = s.conserve_volume(q)
+    shift = s.conserve_volume(q, mode)
     r = s.d_hat - s.laplacian(q)
+    air = s.diag - (s.nbr >= 0).sum(axis=1)  # each cell's AIR coupling
     for region in range(len(s.counts)):
         cells = s.label == region
         if s.singular[region]:
             assert abs(q[cells].mean()) < 1e-12
-        else:
-            assert abs(r[cells].sum()) <= 1e-10 * np.abs(s.d_hat).sum()
-        np.testing.assert_allclose(q[cells] - p[cells], shift[region])  # one constant
+            continue
+        assert abs(r[cells].sum()) <= 1e-10 * np.abs(s.d_hat).sum()
+        if mode == "shift":
+            np.testing.assert_allclose(q[cells] - p[cells], shift[region])  # one constant
+        else:  # each surface cell passes the same flux change; the interior untouched
+            surf = cells & (air > 0.5)
+            np.testing.assert_allclose((q - p)[surf] * air[surf], shift[region])
+            np.testing.assert_array_equal(q[cells & ~surf], p[cells & ~surf])
     before = s.d_hat - s.laplacian(p)
     assert abs(before.sum()) > 1e3 * abs(r.sum())
+
+
+def test_mass_fix_modes_parse():
+    from neuroflip.sim.errors import ConfigError
+    from neuroflip.sim.poisson import mass_fix_mode
+
+    assert [mass_fix_mode(v) for v in (False, None, "false", True, "true", "shift",
+                                       "surface")] == [None, None, None, "shift", "shift",
+                                                       "shift", "surface"]
+    with pytest.raises(ConfigError, match="solver.mass_fix"):
+        mass_fix_mode("bogus")
 
 
 def test_mass_fix_in_the_loop(compose_sim_cfg):

@@ -9,4 +9,5 @@ fallback: error       # ...that stops the run (error) or is re-solved by PCG and
 pcg_tol: 1.0e-5
 chunk: 32768         # cells per forward block (keeps activations in cache)
 precision: fp32      # bf16: the linear layers in bf16 where the CPU has it natively (AMX, AVX512-BF16)
-mass_fix: false      # each AIR-touching region's summed residual made zero after the forward pass
+mass_fix: false      # each AIR-touching region's summed residual made zero after the forward pass:
+                     # true (= shift: one constant per region) or surface (each surface cell alike)

@@ -1,9 +1,9 @@
 """Networks in the loop on issue 13's scenes (``neuroflip-bench task=loop``).
 
 Every network (``loop.networks``: label -> checkpoint, null = the shipped one), with
-each ``loop.mass_fix`` setting, runs every scene of ``loop.scenes`` from the same
-initial state as PCG does; per run the volume curve (min, max, final, drift =
-max |V/V0 - 1|), the median and worst relative residual, the mean |div| and the
+each ``loop.mass_fix`` setting (false; true = shift; surface), runs every scene of
+``loop.scenes`` from the same initial state as PCG does; per run the volume curve (min,
+max, final, drift = max |V/V0 - 1|), the median and worst relative residual, the mean |div| and the
 solve time. The test split's relative residual is read from the network's training
 run (``metrics.json`` beside its ``checkpoints/``), so one table holds both halves of
 an ablation row. Targets (issue 13's acceptance) are printed per network.
@@ -36,6 +36,7 @@ from neuroflip.pipeline.config import (
     with_sim,
 )
 from neuroflip.sim.errors import SimulationError
+from neuroflip.sim.poisson import mass_fix_mode
 
 log = logging.getLogger("neuroflip.bench")
 
@@ -139,7 +140,7 @@ def cached(run_dir, name, key, compute, reuse=True):
 def network_solver(cfg, ckpt, mass_fix):
     opts = {**solver_conf("nn"), **{k: v for k, v in OmegaConf.to_container(
         cfg.nn, resolve=True).items() if k != "guard_bound"}}
-    opts.update(checkpoint=ckpt, mass_fix=bool(mass_fix))
+    opts.update(checkpoint=ckpt, mass_fix=mass_fix)
     return solver_from_config(opts)
 
 
@@ -157,10 +158,12 @@ def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
     pcg = {}
 
     def measure(name, ckpt, fix, e, make_solver):  # ckpt False: PCG
-        key = _key(ckpt, {"entry": OmegaConf.to_container(e, resolve=True), "mass_fix": fix})
+        # true and shift are one mode (runs made before the surface mode keep their keys)
+        kept_as = {None: False, "shift": True}.get(fix, fix)
+        key = _key(ckpt, {"entry": OmegaConf.to_container(e, resolve=True), "mass_fix": kept_as})
         m, kept = cached(run_dir, f"{name}__{e.name}", key,
                          lambda: run_scene(cfg, e, make_solver(), cfg.progress), reuse)
-        runs.append({"network": name, "checkpoint": ckpt or None, "mass_fix": bool(fix),
+        runs.append({"network": name, "checkpoint": ckpt or None, "mass_fix": fix or False,
                      "scene": str(e.name), **m})
         _print(runs[-1], kept)
         return m
@@ -170,8 +173,8 @@ def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
             pcg[str(e.name)] = measure("pcg", False, False, e,
                                        lambda: solver_from_config(solver_conf("pcg")))
     for label, ckpt in nets.items():
-        for fix in lp.mass_fix:
-            name = label + ("+mass_fix" if fix else "")
+        for fix in map(mass_fix_mode, lp.mass_fix):  # None, surface or shift
+            name = label + {None: "", "shift": "+mass_fix", "surface": "+mass_fix_surface"}[fix]
             for e in scenes:
                 measure(name, ckpt, fix, e, lambda c=ckpt, f=fix: network_solver(cfg, c, f))
     common = {}

@@ -26,6 +26,7 @@ from neuroflip.learn.inference import FoldedMLP
 from neuroflip.learn.model import load_pressure_module
 from neuroflip.learn.units import to_units, unit_scale
 from neuroflip.sim.errors import ConfigError, SimulationError
+from neuroflip.sim.poisson import mass_fix_mode
 from neuroflip.sim.solvers import PCGSolver, PressureSolver, SolveResult
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "nn_default.ckpt"
@@ -66,7 +67,7 @@ class NNSolver(PressureSolver):
                 from None
         self.variant = self.module.hparams.features
         self.units = self.module.hparams.get("units", "p_hat")
-        self.mass_fix = bool(mass_fix)
+        self.mass_fix = mass_fix_mode(mass_fix)
         if features is not None and features != self.variant:
             raise ConfigError("solver.features", features, f"the checkpoint's own variant "
                               f"({self.variant}); {path} was trained with it")
@@ -137,7 +138,7 @@ class NNSolver(PressureSolver):
         if scale != 1.0:
             p *= scale
         if self.mass_fix and len(p):
-            system.conserve_volume(p)
+            system.conserve_volume(p, self.mass_fix)
         t2 = time.perf_counter()
         self.last_timing = {"features_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3,
                             "cells": int(system.n)}

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numba import njit, prange
 
+from neuroflip.sim.errors import ConfigError
 from neuroflip.sim.grid import AIR, FLUID, SOLID
 
 # neighbour slots: i-1, i+1, j-1, j+1, k-1, k+1
@@ -39,6 +40,7 @@ _DK = np.array([0, 0, 0, 0, -1, 1])
 # onto theta = 0.01 shifts it by at most 1% of a cell, far below the level set's own
 # error. Bridson's book clamps at the same order.
 THETA_MIN = 0.01
+MASS_FIX_MODES = ("shift", "surface")  # solver.mass_fix: true = shift
 NO_PHI = np.zeros((0, 0, 0))  # "no level set": the cell-centred condition
 NO_SOURCE = np.zeros(0)  # "no volume source": the correction is off
 
@@ -207,20 +209,33 @@ def residual_norm(d, p, nbr, diag):
 
 
 @njit(cache=True)
-def conserve_region_volume(p, d, nbr, diag, label, singular, counts):
-    """Make each AIR-touching region's summed residual zero, in place: p += c_r there.
+def conserve_region_volume(p, d, nbr, diag, label, singular, counts, surface=False):
+    """Make each AIR-touching region's summed residual zero, in place; returns per region
+    the constant added (``surface=False``) or each surface cell's flux change (True).
 
     Summed over a FLUID region, d - L p is the net flux through its free surface (the
     interior fluxes cancel, SOLID faces carry none), i.e. the volume a step would gain
-    or lose beyond what d asks for. A constant c_r added to the region leaves every
-    interior gradient alone and changes the summed residual by c_r * A_r, A_r the
-    region's AIR coupling (diag minus the FLUID-neighbour count, ghost terms included),
-    so c_r = -R_r / A_r zeroes it: the step's net volume change is an exact solve's.
+    or lose beyond what d asks for. Raising p_c by delta_c changes that sum by
+    delta_c * a_c, a_c the cell's AIR coupling (diag minus its FLUID-neighbour count,
+    ghost terms 1/theta included), and the flux through its AIR faces by as much.
+
+    ``surface=False`` (solver.mass_fix=true or shift): one constant c_r = -R_r / A_r
+    over the region (A_r = sum a_c): interior gradients untouched, but each AIR face's
+    flux changes by c_r / theta, so most of the correction leaves through the faces where
+    the surface nearly meets a cell centre (1/theta up to 100 per face).
+    ``surface=True`` (solver.mass_fix=surface): each of the region's N_r surface cells
+    (a_c > 0) gets delta_c = phi_r / a_c with phi_r = -R_r / N_r, so every surface cell
+    passes the same flux change and no face more than |phi_r|; interior cells untouched.
+    Measured in the loop (README, issue 13), the surface mode is the worse of the two on
+    every scene: the blow-ups of the shift mode with the volume correction on do not come
+    from its 1/theta faces.
+
     Closed regions (no AIR) cannot leak; their p gets zero mean. One pass over the
     cells and a pass over the regions."""
     nr = singular.shape[0]
     res = np.zeros(nr)
     air = np.zeros(nr)
+    nsurf = np.zeros(nr)
     mean = np.zeros(nr)
     for c in range(p.shape[0]):
         q = label[c]
@@ -232,16 +247,31 @@ def conserve_region_volume(p, d, nbr, diag, label, singular, counts):
                 lap += p[n]
                 k += 1
         res[q] += d[c] - lap
-        air[q] += diag[c] - k
+        a = diag[c] - k
+        air[q] += a
+        if a > 0.5:  # an AIR face couples by 1/theta >= 1
+            nsurf[q] += 1
         mean[q] += p[c]
     shift = np.zeros(nr)
     for q in range(nr):
         if singular[q]:
             shift[q] = -mean[q] / counts[q]
+        elif surface and nsurf[q] > 0:
+            shift[q] = -res[q] / nsurf[q]
         elif air[q] > 0:
             shift[q] = -res[q] / air[q]
     for c in range(p.shape[0]):
-        p[c] += shift[label[c]]
+        q = label[c]
+        if surface and not singular[q]:
+            k = 0
+            for m in range(6):
+                if nbr[c, m] >= 0:
+                    k += 1
+            a = diag[c] - k
+            if a > 0.5:
+                p[c] += shift[q] / a
+        else:
+            p[c] += shift[q]
     return shift
 
 
@@ -328,6 +358,17 @@ def gather_from_grid(grid, cells, out):
         out[c] = grid[cells[c, 0], cells[c, 1], cells[c, 2]]
 
 
+def mass_fix_mode(value) -> str | None:
+    """``solver.mass_fix``: false/off (None), true (the surface mode) or a mode name."""
+    if value is None or value is False or str(value).lower() in ("false", "off", "none"):
+        return None
+    if value is True or str(value).lower() == "true":
+        return MASS_FIX_MODES[0]  # shift
+    if value in MASS_FIX_MODES:
+        return str(value)
+    raise ConfigError("solver.mass_fix", value, f"false, true or one of {MASS_FIX_MODES}")
+
+
 @dataclass
 class PoissonSystem:
     """One step's pressure system over the FLUID cells, plus what a solver asked for.
@@ -392,11 +433,14 @@ class PoissonSystem:
         apply_laplacian(p, self.nbr, self.diag, out)
         return out
 
-    def conserve_volume(self, p: np.ndarray) -> np.ndarray:
-        """``conserve_region_volume`` on p (per FLUID cell, float64), in place; returns
-        each region's shift."""
+    def conserve_volume(self, p: np.ndarray, mode: str = "shift") -> np.ndarray:
+        """``conserve_region_volume`` on p (per FLUID cell, float64), in place: ``mode``
+        shift (one constant per region) or surface (each surface cell passes the same flux
+        change); returns each region's shift."""
+        if mode not in MASS_FIX_MODES:
+            raise ValueError(f"mass fix mode {mode!r}: one of {MASS_FIX_MODES}")
         return conserve_region_volume(p, self.d_hat, self.nbr, self.diag, self.label,
-                                      self.singular, self.counts)
+                                      self.singular, self.counts, mode == "surface")
 
     def relative_residual(self, p: np.ndarray) -> float:
         """||d_hat - L p|| / ||d_hat|| (0 when d_hat is zero and p solves it)."""
