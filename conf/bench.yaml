@@ -9,6 +9,7 @@
 #   neuroflip-bench task=free_surface    # cell vs ghost-fluid surface: standing waves, rest
 #   neuroflip-bench task=volume          # the volume correction off and on: volume, energy, front
 #   neuroflip-bench task=loop            # networks in the loop on issue 13's scenes, vs PCG
+#   neuroflip-bench task=outputs         # what renders, meshes and videos cost per frame
 defaults:
   - scene: dam_break
   - solver: pcg
@@ -121,6 +122,15 @@ volume:              # neuroflip-bench task=volume: the volume correction off an
     uncorrected_jitter1: {volume_correction: false, jitter: 1.0}   # the correction off, seeding jittered as before
     corrected_k05: {volume_correction: true, volume_stiffness: 0.5}
     corrected: {volume_correction: true}
+
+outputs:             # neuroflip-bench task=outputs: what renders, meshes and videos cost per frame
+  scene: dam_obstacles
+  resolution: 48
+  frames: 40
+  every: 1           # each output every this many frames
+  repeats: 3         # the settings in turn, this many times; medians
+  noise: 1.05        # the step with an output on over off: within this (timing noise)
+  output: {render_width: 960, render_height: 540, mesh_format: ply, mesh_smoothing: 1.0, mesh_upsample: 1}
 
 loop:                # neuroflip-bench task=loop: networks in the loop against PCG (issue 13)
   networks: {}       # label: checkpoint (null = the shipped network); none given = the shipped one

@@ -12,8 +12,9 @@ resolution: null
 frames: null
 scale: 1               # the scene k times larger (domain and every shape): fixed-dx expansion
 render_frames: []      # frames rendered for every solver (and put side by side)
-render_width: 360
-render_height: 240
+render_width: 640      # each tile of renders.png (the simulator's renders, neuroflip-simulate's look)
+render_height: 360
+render_smoothing: 1.0  # Gaussian over the level set, cells (output only): output.render_smoothing
 nn:                    # options of every network solver (see conf/solver/nn.yaml)
   warmup_frames: 8
   max_residual: 10.0

@@ -138,3 +138,15 @@ def test_loop_targets_a_stopped_run_meets_no_volume_bound():
     met = {t["name"]: t["met"] for t in scene_targets(
         "x", {"ball_on": stopped, "tank_off": stopped, "ball_off": stopped}, {})}
     assert not any(met.values()) and len(met) == 5
+
+
+def test_outputs_task_prices_every_output(tmp_path):
+    out, text = bench(tmp_path, "task=outputs", "outputs.resolution=16", "outputs.frames=3",
+                      "outputs.repeats=1", "outputs.output.render_width=64",
+                      "outputs.output.render_height=36")
+    r = json.load(open(out / "outputs.json"))
+    assert set(r["step_ms"]) == {"off", "renders", "meshes", "both"}
+    assert set(r["write_ms"]) == {"render", "mesh"} and all(v > 0 for v in r["write_ms"].values())
+    assert set(r["video_ms_per_frame"]) == {"renders", "meshes"}
+    assert "target: step_ms_meshes_on_over_off = " in text
+    assert len(list((out / "meshes_0" / "meshes").glob("frame_*.ply"))) == 3

@@ -34,8 +34,8 @@ def test_simulate_writes_metrics_summary_renders_and_frames(tmp_path):
     assert all(float(r["solver_residual"]) <= 1e-5 for r in rows)
     summary = json.load(open(out / "summary.json"))
     assert summary["status"] == "ok" and summary["frames"] == 4
-    assert sorted(os.listdir(out / "renders")) == ["frame_000000.png", "frame_000002.png",
-                                                   "frame_000004.png"]
+    # every output at frames K, 2K, ... (the state at the end of each), like frames.h5
+    assert sorted(os.listdir(out / "renders")) == ["frame_000002.png", "frame_000004.png"]
     with h5py.File(out / "frames.h5") as h:
         assert sorted(h["frames"]) == ["000002", "000004"]
         g = h["frames/000004"]

@@ -41,7 +41,8 @@ def run_one(cfg, label, solver, run_dir, render_frames):
         if sim.frame in render_frames:
             from neuroflip.viz.render import render_simulation
 
-            renders[sim.frame] = render_simulation(sim, cfg.render_width, cfg.render_height)
+            renders[sim.frame] = render_simulation(sim, cfg.render_width, cfg.render_height,
+                                                   cfg.get("render_smoothing", 0.0))
 
     maybe_render()
     bar = tqdm(total=sim.spec.frames, desc=label, unit="frame", file=sys.stderr,

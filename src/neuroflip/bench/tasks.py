@@ -7,6 +7,7 @@ from __future__ import annotations
 from neuroflip.bench.free_surface import bench_free_surface
 from neuroflip.bench.loop import bench_loop
 from neuroflip.bench.nn_speed import bench_nn_speed
+from neuroflip.bench.outputs import bench_outputs
 from neuroflip.bench.pareto import bench_pareto
 from neuroflip.bench.restrictions import bench_restrictions
 from neuroflip.bench.sim_speed import bench_sim
@@ -24,4 +25,5 @@ TASKS = {
     "free_surface": (bench_free_surface, "free_surface.json"),
     "volume": (bench_volume, "volume.json"),
     "loop": (bench_loop, "loop.json"),
+    "outputs": (bench_outputs, "outputs.json"),
 }

@@ -2,7 +2,7 @@
 
 A small numba ray caster: perspective camera, sphere tracing on phi (in cells),
 bisection at the first crossing, Lambert plus a specular highlight, a checker
-floor. Fast enough to render every few frames of a run (tens of ms at 480x320).
+floor. Fast enough to render every few frames of a run (README: its cost per frame).
 """
 
 from __future__ import annotations
@@ -113,13 +113,8 @@ def _raycast(phi, sdf, has_solid, dx, extent, eye, fwd, right, up, fov, water, s
             img[py, px, 2] = c2
 
 
-def render_surface(phi_hat, solid_phi_hat, dx, extent, width=480, height=320,
-                   azimuth=35.0, elevation=28.0, distance=1.25, fov_deg=40.0):
-    """An RGB float image (height, width, 3) of the liquid surface and obstacles.
-
-    ``phi_hat`` and ``solid_phi_hat`` are cell-centred signed distances in cells
-    (the latter may be None). The camera orbits the domain centre.
-    """
+def camera(extent, azimuth=35.0, elevation=28.0, distance=1.25):
+    """(eye, forward, right, up) of the camera orbiting the domain's centre (metres)."""
     extent = np.asarray(extent, np.float64)
     centre = 0.5 * extent
     centre[1] *= 0.7
@@ -131,19 +126,37 @@ def render_surface(phi_hat, solid_phi_hat, dx, extent, width=480, height=320,
     right = np.cross(fwd, [0.0, 1.0, 0.0])
     right /= np.linalg.norm(right)
     up = np.cross(right, fwd)
+    return eye, fwd, right, up
+
+
+def render_surface(phi_hat, solid_phi_hat, dx, extent, width=960, height=540,
+                   azimuth=35.0, elevation=28.0, distance=1.25, fov_deg=40.0, smoothing=0.0):
+    """An RGB float image (height, width, 3) of the liquid surface and obstacles.
+
+    ``phi_hat`` and ``solid_phi_hat`` are cell-centred signed distances in cells
+    (the latter may be None). The camera orbits the domain centre. ``smoothing``: a
+    Gaussian of that many cells over the liquid's level set first (output only; the
+    meshes' ``output.mesh_smoothing`` is the same blur).
+    """
+    from neuroflip.viz.mesh import smooth_level_set
+
+    phi_hat = smooth_level_set(phi_hat, smoothing)
+    eye, fwd, right, up = camera(extent, azimuth, elevation, distance)
     img = np.zeros((height, width, 3))
     has_solid = solid_phi_hat is not None
     sdf = solid_phi_hat if has_solid else np.zeros((2, 2, 2))
     _raycast(np.ascontiguousarray(phi_hat, dtype=np.float64),
-             np.ascontiguousarray(sdf, dtype=np.float64), has_solid, float(dx), extent,
-             eye, fwd, right, up, np.radians(fov_deg), WATER, SOLIDC, img)
+             np.ascontiguousarray(sdf, dtype=np.float64), has_solid, float(dx),
+             np.asarray(extent, np.float64), eye, fwd, right, up, np.radians(fov_deg), WATER,
+             SOLIDC, img)
     return img
 
 
-def render_simulation(sim, width=480, height=320):
+def render_simulation(sim, width=960, height=540, smoothing=0.0):
     """The current state of a Simulation: its liquid level set and its obstacles."""
     solid = sim.solid_sdf / sim.dx if sim.solid_sdf is not None else None
-    return render_surface(sim.phi, solid, sim.dx, sim.extent, width, height)
+    return render_surface(sim.phi, solid, sim.dx, sim.extent, width, height,
+                          smoothing=smoothing)
 
 
 def save_png(img, path, title=None):
@@ -161,6 +174,97 @@ def save_png(img, path, title=None):
     ax = fig.add_axes([0, 0, 1, 1])
     ax.imshow(np.clip(img, 0, 1))
     ax.axis("off")
-    ax.text(8, 18, title, fontsize=9, color="0.15")
+    size = max(9.0, h / 36)  # points: about 1/30 of the height
+    ax.text(0.012 * w, 0.012 * w + size * 1.4, title, fontsize=size, color="0.15")
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+@njit(cache=True)
+def _rasterize(verts, normals, faces, colour, eye, fwd, right, up, fov, img, zbuf):
+    """Z-buffered triangles over ``img`` with the ray caster's camera and shading:
+    vertex normals interpolated per pixel, Lambert plus (for ``colour``'s water) the
+    same highlight."""
+    h, w, _ = img.shape
+    tanf = np.tan(0.5 * fov)
+    aspect = w / h
+    ln = np.sqrt(0.45 ** 2 + 0.8 ** 2 + 0.35 ** 2)
+    lx, ly, lz = 0.45 / ln, 0.8 / ln, 0.35 / ln
+    nv = verts.shape[0]
+    sx = np.empty(nv)
+    sy = np.empty(nv)
+    sz = np.empty(nv)
+    for i in range(nv):
+        q0, q1, q2 = verts[i, 0] - eye[0], verts[i, 1] - eye[1], verts[i, 2] - eye[2]
+        zf = q0 * fwd[0] + q1 * fwd[1] + q2 * fwd[2]
+        xr = q0 * right[0] + q1 * right[1] + q2 * right[2]
+        yu = q0 * up[0] + q1 * up[1] + q2 * up[2]
+        sz[i] = zf
+        if zf > 1e-9:
+            sx[i] = (xr / (zf * tanf * aspect) + 1.0) * 0.5 * w - 0.5
+            sy[i] = (1.0 - yu / (zf * tanf)) * 0.5 * h - 0.5
+    water = colour[2] > colour[0]
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        if sz[a] <= 1e-9 or sz[b] <= 1e-9 or sz[c] <= 1e-9:
+            continue
+        area = (sx[b] - sx[a]) * (sy[c] - sy[a]) - (sx[c] - sx[a]) * (sy[b] - sy[a])
+        if abs(area) < 1e-12:
+            continue
+        x0 = max(int(np.floor(min(sx[a], sx[b], sx[c]))), 0)
+        x1 = min(int(np.ceil(max(sx[a], sx[b], sx[c]))), w - 1)
+        y0 = max(int(np.floor(min(sy[a], sy[b], sy[c]))), 0)
+        y1 = min(int(np.ceil(max(sy[a], sy[b], sy[c]))), h - 1)
+        for py in range(y0, y1 + 1):
+            for px in range(x0, x1 + 1):
+                wa = ((sx[b] - px) * (sy[c] - py) - (sx[c] - px) * (sy[b] - py)) / area
+                wb = ((sx[c] - px) * (sy[a] - py) - (sx[a] - px) * (sy[c] - py)) / area
+                wc = 1.0 - wa - wb
+                if wa < 0 or wb < 0 or wc < 0:
+                    continue
+                z = wa * sz[a] + wb * sz[b] + wc * sz[c]
+                if z >= zbuf[py, px]:
+                    continue
+                zbuf[py, px] = z
+                nx = wa * normals[a, 0] + wb * normals[b, 0] + wc * normals[c, 0]
+                ny = wa * normals[a, 1] + wb * normals[b, 1] + wc * normals[c, 1]
+                nz = wa * normals[a, 2] + wb * normals[b, 2] + wc * normals[c, 2]
+                nn = np.sqrt(nx * nx + ny * ny + nz * nz) + 1e-12
+                nx, ny, nz = nx / nn, ny / nn, nz / nn
+                lam = 0.35 + 0.65 * max(0.0, nx * lx + ny * ly + nz * lz)
+                spec = 0.0
+                if water:  # the view ray of this pixel for the highlight
+                    rx = (2.0 * (px + 0.5) / w - 1.0) * tanf * aspect
+                    ry = (1.0 - 2.0 * (py + 0.5) / h) * tanf
+                    d0 = fwd[0] + rx * right[0] + ry * up[0]
+                    d1 = fwd[1] + rx * right[1] + ry * up[1]
+                    d2 = fwd[2] + rx * right[2] + ry * up[2]
+                    dn = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                    hx, hy, hz = lx - d0 / dn, ly - d1 / dn, lz - d2 / dn
+                    hn = np.sqrt(hx * hx + hy * hy + hz * hz) + 1e-12
+                    spec = 0.5 * max(0.0, (nx * hx + ny * hy + nz * hz) / hn) ** 40
+                for k in range(3):
+                    img[py, px, k] = min(1.0, colour[k] * lam + spec)
+
+
+def render_meshes(meshes, extent, width=960, height=540, azimuth=35.0, elevation=28.0,
+                  distance=1.25, fov_deg=40.0):
+    """An RGB float image of triangle meshes (``trimesh.Trimesh`` in metres from the
+    domain's min corner): ``meshes`` a list of (mesh, "liquid" | "obstacle"), over the ray
+    caster's background and floor, from the same camera as ``render_surface``."""
+    eye, fwd, right, up = camera(extent, azimuth, elevation, distance)
+    fov = np.radians(fov_deg)
+    img = np.zeros((height, width, 3))
+    empty = np.ones((2, 2, 2))  # no liquid, no solid: background and floor only
+    ext = np.asarray(extent, np.float64)
+    _raycast(empty, empty, False, float(max(ext)), ext, eye, fwd, right, up, fov, WATER,
+             SOLIDC, img)
+    zbuf = np.full((height, width), np.inf)
+    for mesh, kind in meshes:
+        if mesh is None or len(mesh.faces) == 0:
+            continue
+        _rasterize(np.ascontiguousarray(mesh.vertices, np.float64),
+                   np.ascontiguousarray(mesh.vertex_normals, np.float64),
+                   np.ascontiguousarray(mesh.faces, np.int64),
+                   WATER if kind == "liquid" else SOLIDC, eye, fwd, right, up, fov, img, zbuf)
+    return img
