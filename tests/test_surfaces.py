@@ -155,7 +155,8 @@ def test_blender_stills(tmp_path):
     run = run_sim(tmp_path, "scene=dam_obstacles", "resolution=16", "frames=4",
                   "output.render_every=0", "output.meshes_every=2")
     p = subprocess.run([exe("neuroflip-render"), str(run), "--no-video", "--stills", "4",
-                        "--engine", "eevee", "--width", "160", "--height", "90"],
+                        "--engine", "cycles", "--samples", "4", "--width", "160",
+                        "--height", "90"],
                        capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr
     assert (run / "stills" / "still_000004.png").exists()

@@ -44,12 +44,13 @@ def _material(bpy, name, colour, water):
     m = bpy.data.materials.new(name)
     m.use_nodes = True
     bsdf = m.node_tree.nodes.get("Principled BSDF")
-    bsdf.inputs["Base Color"].default_value = (*colour, 1.0)
+    linear = [float(c) ** 2.2 for c in colour]  # the renders' sRGB colours, in Blender's linear
+    bsdf.inputs["Base Color"].default_value = (*linear, 1.0)
     bsdf.inputs["Roughness"].default_value = 0.05 if water else 0.6
     if water:
         for key in ("Transmission Weight", "Transmission"):  # Blender 4+ / 3.x
             if key in bsdf.inputs:
-                bsdf.inputs[key].default_value = 0.9
+                bsdf.inputs[key].default_value = 0.6
                 break
         bsdf.inputs["IOR"].default_value = 1.33
     return m
