@@ -138,7 +138,17 @@ def test_meshes_off_means_no_mesh_work(compose_sim_cfg, tmp_path, monkeypatch):
     assert summary["output_ms_per_write"] == {}
 
 
-@pytest.mark.parametrize("key,value", [("output.meshes_every", -1),
+def test_the_scene_files_camera_moves_the_renders(compose_sim_cfg):
+    a = render_simulation(advanced(compose_sim_cfg, "drop", 12, 1), 64, 36)
+    sim = advanced(compose_sim_cfg, "drop", 12, 1,
+                   "scene.camera={azimuth: -60, elevation: 50, distance: 1.5}")
+    assert sim.spec.camera == {"azimuth": -60.0, "elevation": 50.0, "distance": 1.5}
+    b = render_simulation(sim, 64, 36)
+    assert np.abs(a - b).mean() > 0.01
+
+
+@pytest.mark.parametrize("key,value", [("scene.camera", "{distance: 0}"),
+                                       ("output.meshes_every", -1),
                                        ("output.mesh_format", "stl"),
                                        ("output.mesh_smoothing", -0.5),
                                        ("output.render_width", 0)])
@@ -147,7 +157,7 @@ def test_bad_output_keys_exit_2(tmp_path, key, value):
                         "scene=drop", "resolution=12", "frames=1", f"{key}={value}"],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 2
-    assert len(p.stderr.strip().splitlines()) == 1 and key in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and key.split("=")[0] in p.stderr
 
 
 @pytest.mark.skipif(not have_bpy(), reason="bpy (the optional '.[blender]' extra) not installed")

@@ -12,3 +12,4 @@ obstacles:
   - {shape: cylinder, center: [1.6, 0.0, 0.75], radius: 0.07, height: 0.5, axis: y}
 open_sides: []
 motion: null
+camera: null         # the renders' camera: {azimuth: 35, elevation: 28, distance: 1.25} (degrees; domain diagonals)

@@ -13,3 +13,4 @@ obstacles:
   - {shape: cylinder, center: [1.55, 0.0, 0.3], radius: 0.07, height: 0.4, axis: y}
 open_sides: []
 motion: null
+camera: null         # the renders' camera: {azimuth: 35, elevation: 28, distance: 1.25} (degrees; domain diagonals)

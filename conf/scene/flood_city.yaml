@@ -20,3 +20,4 @@ obstacles:
   - {shape: cylinder, center: [1.6, 0.0, 0.6], radius: 0.08, height: 0.3, axis: y}
 open_sides: [x+, z-, z+]
 motion: null
+camera: null         # the renders' camera: {azimuth: 35, elevation: 28, distance: 1.25} (degrees; domain diagonals)

@@ -11,3 +11,4 @@ obstacles:
   - {shape: box, min: [0.7, 0.0, 0.0], max: [1.3, 0.25, 1.0]}
 open_sides: []
 motion: null
+camera: null         # the renders' camera: {azimuth: 35, elevation: 28, distance: 1.25} (degrees; domain diagonals)

@@ -10,3 +10,4 @@ liquid:
 obstacles: []
 open_sides: []
 motion: null
+camera: null         # the renders' camera: {azimuth: 35, elevation: 28, distance: 1.25} (degrees; domain diagonals)

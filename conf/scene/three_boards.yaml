@@ -12,3 +12,4 @@ obstacles:
   - {shape: box, min: [0.0, 0.3, 0.0], max: [0.7, 0.36, 1.0]}
 open_sides: []
 motion: null
+camera: null         # the renders' camera: {azimuth: 35, elevation: 28, distance: 1.25} (degrees; domain diagonals)

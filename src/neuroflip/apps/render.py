@@ -89,7 +89,7 @@ def _stills(run_dir, frames, a):
     import numpy as np
 
     from neuroflip.viz.blender import BlenderMissing, render_stills
-    from neuroflip.viz.video import run_info
+    from neuroflip.viz.video import run_info, scene_camera
 
     info = run_info(run_dir)
     if not info.get("grid"):
@@ -97,7 +97,7 @@ def _stills(run_dir, frames, a):
     extent = np.asarray(info["grid"], np.float64) * float(info["dx"])
     try:
         paths = render_stills(run_dir, frames, run_dir / "stills", extent, a.engine,
-                              a.samples, 2 * a.width, 2 * a.height)
+                              a.samples, 2 * a.width, 2 * a.height, scene_camera(info))
     except BlenderMissing as e:
         print(f"neuroflip-render: error: {e}", file=sys.stderr)
         sys.exit(2)

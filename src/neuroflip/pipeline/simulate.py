@@ -107,8 +107,6 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
 
     def save_outputs(frame):  # frames K, 2K, ...: each the state at the end of that frame
         nonlocal obstacles_written
-        if frame == 0:
-            return
         if out.render_every and frame % out.render_every == 0:
             timed("render", lambda: _render(sim, run_dir / "renders" / f"frame_{frame:06d}.png",
                                             frame, out))
@@ -121,7 +119,6 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                 frame, _frame_fields(sim),
                 {"time": sim.time, "dt": dt, "dx": sim.dx, "rho": sim.params.rho}))
 
-    save_outputs(0)
     bar = tqdm(total=n_frames, unit="frame", disable=not cfg.progress, file=sys.stderr,
                desc=f"{sim.spec.name} R={sim.spec.resolution} {sim.solver.name}")
     try:

@@ -28,6 +28,9 @@ class SceneSpec:
     open_sides: tuple = ()
     motion: dict | None = None
     name: str = "scene"
+    # the renders' camera (output only): azimuth and elevation in degrees, distance in
+    # domain diagonals, about the domain's centre; None = (35, 28, 1.25)
+    camera: dict | None = None
 
     @classmethod
     def from_dict(cls, d, prefix="scene"):
@@ -77,10 +80,25 @@ class SceneSpec:
                     ok = False
                 if not ok:
                     raise ConfigError(f"{prefix}.motion.{key}", motion.get(key), "a number > 0")
+        camera = d.get("camera")
+        if camera is not None:
+            camera = dict(camera)
+            for key in camera:
+                try:
+                    ok = key in CAMERA_KEYS and np.isfinite(float(camera[key])) and \
+                        (key != "distance" or float(camera[key]) > 0)
+                except (TypeError, ValueError):
+                    ok = False
+                if not ok:
+                    raise ConfigError(f"{prefix}.camera.{key}", camera[key],
+                                      f"numbers for {list(CAMERA_KEYS)} (distance > 0)")
+            camera = {k: float(v) for k, v in camera.items()}
         return cls(size, res, fps, frames, list(d.get("liquid") or []),
-                   list(d.get("obstacles") or []), sides, motion, str(d.get("name", "scene")))
+                   list(d.get("obstacles") or []), sides, motion, str(d.get("name", "scene")),
+                   camera)
 
 
+CAMERA_KEYS = ("azimuth", "elevation", "distance")
 _LENGTHS = ("min", "max", "center", "radius", "height", "base", "depth", "amplitude", "size")
 
 

@@ -72,9 +72,10 @@ def _import_mesh(bpy, path, material):
 
 
 def render_stills(run_dir, frames, out_dir, extent, engine="CYCLES", samples=64,
-                  width=1920, height=1080):
-    """``out_dir/still_NNNNNN.png`` of each chosen frame's mesh (and the obstacles);
-    returns the paths written."""
+                  width=1920, height=1080, cam=None):
+    """``out_dir/still_NNNNNN.png`` of each chosen frame's mesh (and the obstacles), from
+    the renders' camera (``cam``: the scene's azimuth, elevation, distance); returns the
+    paths written."""
     from neuroflip.viz.render import SOLIDC, WATER, camera
 
     bpy = _bpy()
@@ -105,7 +106,7 @@ def render_stills(run_dir, frames, out_dir, extent, engine="CYCLES", samples=64,
                                                            False))
         bpy.ops.object.light_add(type="SUN", rotation=(0.6, 0.2, 0.8))
         bpy.context.object.data.energy = 3.0
-        eye, fwd, _, _ = camera(ext)
+        eye, fwd, _, _ = camera(ext, **(cam or {}))
         cam_data = bpy.data.cameras.new("camera")
         cam_data.sensor_fit = "VERTICAL"  # the renders' vertical field of view
         cam_data.angle_y = float(np.radians(40.0))

@@ -153,10 +153,11 @@ def render_surface(phi_hat, solid_phi_hat, dx, extent, width=960, height=540,
 
 
 def render_simulation(sim, width=960, height=540, smoothing=0.0):
-    """The current state of a Simulation: its liquid level set and its obstacles."""
+    """The current state of a Simulation: its liquid level set and its obstacles, from
+    its scene's camera (``scene.camera``)."""
     solid = sim.solid_sdf / sim.dx if sim.solid_sdf is not None else None
     return render_surface(sim.phi, solid, sim.dx, sim.extent, width, height,
-                          smoothing=smoothing)
+                          smoothing=smoothing, **(sim.spec.camera or {}))
 
 
 def save_png(img, path, title=None):

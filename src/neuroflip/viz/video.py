@@ -48,6 +48,11 @@ def run_info(run_dir):
         return {}
 
 
+def scene_camera(info):
+    """The run's ``scene.camera`` (azimuth, elevation, distance), {} for the default."""
+    return dict(((info.get("config") or {}).get("scene") or {}).get("camera") or {})
+
+
 def default_fps(info, kind):
     """Real time: the scene's frames per second over the output's every-K (30 without a
     summary)."""
@@ -72,10 +77,12 @@ def mesh_frames(files, run_dir, info, width, height):
     for p in sorted((Path(run_dir) / "meshes").glob("obstacles.*")):
         obstacles = trimesh.load(p, force="mesh")
         break
+    cam = scene_camera(info)
     for _, path in files:
         liquid = trimesh.load(path, force="mesh")
         ext = extent if extent is not None else liquid.bounds[1]
-        yield render_meshes([(liquid, "liquid"), (obstacles, "obstacle")], ext, width, height)
+        yield render_meshes([(liquid, "liquid"), (obstacles, "obstacle")], ext, width, height,
+                            **cam)
 
 
 def png_frames(files):
