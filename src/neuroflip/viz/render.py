@@ -23,23 +23,46 @@ def _field(phi, sdf, has_solid, x, y, z, inv_dx):
     return a, b
 
 
+@njit(cache=True)
+def _ray(px, py, w, h, tanf, aspect, fwd, right, up):
+    """The unit view direction through pixel (px, py)."""
+    sx = (2.0 * (px + 0.5) / w - 1.0) * tanf * aspect
+    sy = (1.0 - 2.0 * (py + 0.5) / h) * tanf
+    d0 = fwd[0] + sx * right[0] + sy * up[0]
+    d1 = fwd[1] + sx * right[1] + sy * up[1]
+    d2 = fwd[2] + sx * right[2] + sy * up[2]
+    dn = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return d0 / dn, d1 / dn, d2 / dn, sy
+
+
+@njit(cache=True)
+def _shade(nx, ny, nz, d, colour, highlight):
+    """Lambert under the one light (plus a specular highlight for the water) of a surface
+    with normal n seen along d; RGB in [0, 1]."""
+    ln = np.sqrt(0.45 ** 2 + 0.8 ** 2 + 0.35 ** 2)
+    lx, ly, lz = 0.45 / ln, 0.8 / ln, 0.35 / ln
+    nn = np.sqrt(nx * nx + ny * ny + nz * nz) + 1e-12
+    nx, ny, nz = nx / nn, ny / nn, nz / nn
+    lam = 0.35 + 0.65 * max(0.0, nx * lx + ny * ly + nz * lz)
+    spec = 0.0
+    if highlight:
+        hx, hy, hz = lx - d[0], ly - d[1], lz - d[2]
+        hn = np.sqrt(hx * hx + hy * hy + hz * hz) + 1e-12
+        spec = 0.5 * max(0.0, (nx * hx + ny * hy + nz * hz) / hn) ** 40
+    return (min(1.0, colour[0] * lam + spec), min(1.0, colour[1] * lam + spec),
+            min(1.0, colour[2] * lam + spec))
+
+
 @njit(parallel=True, cache=True)
 def _raycast(phi, sdf, has_solid, dx, extent, eye, fwd, right, up, fov, water, solidc, img):
     h, w, _ = img.shape
     inv_dx = 1.0 / dx
-    ln = np.sqrt(0.45 ** 2 + 0.8 ** 2 + 0.35 ** 2)
-    lx, ly, lz = 0.45 / ln, 0.8 / ln, 0.35 / ln
     tanf = np.tan(0.5 * fov)
     aspect = w / h
     for py in prange(h):
         for px in range(w):
-            sx = (2.0 * (px + 0.5) / w - 1.0) * tanf * aspect
-            sy = (1.0 - 2.0 * (py + 0.5) / h) * tanf
-            d0 = fwd[0] + sx * right[0] + sy * up[0]
-            d1 = fwd[1] + sx * right[1] + sy * up[1]
-            d2 = fwd[2] + sx * right[2] + sy * up[2]
-            dn = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            d = (d0 / dn, d1 / dn, d2 / dn)
+            d0, d1, d2, sy = _ray(px, py, w, h, tanf, aspect, fwd, right, up)
+            d = (d0, d1, d2)
             # background: soft vertical gradient
             shade = 0.85 + 0.15 * sy
             c0, c1, c2 = 0.93 * shade, 0.95 * shade, 0.98 * shade
@@ -87,18 +110,8 @@ def _raycast(phi, sdf, has_solid, dx, extent, eye, fwd, right, up, fov, water, s
                     e = 0.5 * dx
                     f = phi if hit == 1 else sdf
                     nx, ny, nz = gradient(f, x, y, z, inv_dx, e)
-                    nn = np.sqrt(nx * nx + ny * ny + nz * nz) + 1e-12
-                    nx, ny, nz = nx / nn, ny / nn, nz / nn
-                    lam = 0.35 + 0.65 * max(0.0, nx * lx + ny * ly + nz * lz)
-                    if hit == 1:
-                        hx, hy, hz = lx - d[0], ly - d[1], lz - d[2]
-                        hn = np.sqrt(hx * hx + hy * hy + hz * hz) + 1e-12
-                        spec = 0.5 * max(0.0, (nx * hx + ny * hy + nz * hz) / hn) ** 40
-                        c0 = min(1.0, water[0] * lam + spec)
-                        c1 = min(1.0, water[1] * lam + spec)
-                        c2 = min(1.0, water[2] * lam + spec)
-                    else:
-                        c0, c1, c2 = solidc[0] * lam, solidc[1] * lam, solidc[2] * lam
+                    c0, c1, c2 = _shade(nx, ny, nz, d, water if hit == 1 else solidc,
+                                        hit == 1)
                 elif d[1] < 0.0:
                     # the floor (y = 0) inside the domain: a checker of 8 tiles a side
                     tf = -eye[1] / d[1]
@@ -189,8 +202,6 @@ def _rasterize(verts, normals, faces, colour, eye, fwd, right, up, fov, img, zbu
     h, w, _ = img.shape
     tanf = np.tan(0.5 * fov)
     aspect = w / h
-    ln = np.sqrt(0.45 ** 2 + 0.8 ** 2 + 0.35 ** 2)
-    lx, ly, lz = 0.45 / ln, 0.8 / ln, 0.35 / ln
     nv = verts.shape[0]
     sx = np.empty(nv)
     sy = np.empty(nv)
@@ -230,22 +241,9 @@ def _rasterize(verts, normals, faces, colour, eye, fwd, right, up, fov, img, zbu
                 nx = wa * normals[a, 0] + wb * normals[b, 0] + wc * normals[c, 0]
                 ny = wa * normals[a, 1] + wb * normals[b, 1] + wc * normals[c, 1]
                 nz = wa * normals[a, 2] + wb * normals[b, 2] + wc * normals[c, 2]
-                nn = np.sqrt(nx * nx + ny * ny + nz * nz) + 1e-12
-                nx, ny, nz = nx / nn, ny / nn, nz / nn
-                lam = 0.35 + 0.65 * max(0.0, nx * lx + ny * ly + nz * lz)
-                spec = 0.0
-                if water:  # the view ray of this pixel for the highlight
-                    rx = (2.0 * (px + 0.5) / w - 1.0) * tanf * aspect
-                    ry = (1.0 - 2.0 * (py + 0.5) / h) * tanf
-                    d0 = fwd[0] + rx * right[0] + ry * up[0]
-                    d1 = fwd[1] + rx * right[1] + ry * up[1]
-                    d2 = fwd[2] + rx * right[2] + ry * up[2]
-                    dn = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-                    hx, hy, hz = lx - d0 / dn, ly - d1 / dn, lz - d2 / dn
-                    hn = np.sqrt(hx * hx + hy * hy + hz * hz) + 1e-12
-                    spec = 0.5 * max(0.0, (nx * hx + ny * hy + nz * hz) / hn) ** 40
-                for k in range(3):
-                    img[py, px, k] = min(1.0, colour[k] * lam + spec)
+                d0, d1, d2, _ = _ray(px, py, w, h, tanf, aspect, fwd, right, up)
+                img[py, px, 0], img[py, px, 1], img[py, px, 2] = _shade(
+                    nx, ny, nz, (d0, d1, d2), colour, water)
 
 
 def render_meshes(meshes, extent, width=960, height=540, azimuth=35.0, elevation=28.0,
