@@ -71,7 +71,12 @@ n = [p[0] / 1e6 for p in pts]
 ax[0].plot(n, [p[1] for p in pts], "o-")
 ax[0].set(xscale="log", xlabel="training samples (M)", ylabel="test rel. residual (s13 test)",
           title="test residual (PCG's states)")
-ax[1].plot(n, [100 * p[2] for p in pts], "o-", label="correction off")
+off_ok = [(x, 100 * p[2]) for x, p in zip(n, pts) if p[2] != float("inf")]
+ax[1].plot(*zip(*off_ok), "o-", label="correction off")
+for x, p in zip(n, pts):
+    if p[2] == float("inf"):
+        ax[1].axvline(x, color="C0", lw=0.8, ls="--")
+        ax[1].text(x, 40, " off: failed", rotation=90, fontsize=7, color="C0")
 on = [(x, 100 * p[3]["drift"]) for x, p in zip(n, pts) if p[3]["status"] == "ok"]
 if on:
     ax[1].plot(*zip(*on), "s-", label="correction on")
@@ -84,14 +89,18 @@ ax[1].axhline(100 * pcg["dam_obstacles_on"], color="k", ls=":", lw=0.8, label="P
 ax[1].set(xscale="log", xlabel="training samples (M)", ylabel="max |V/V0 - 1| (%)",
           title="in the loop: dam_obstacles R=48, 200 frames")
 ax[1].legend(fontsize=7)
-fig.suptitle("data-scale curve (bash scripts/data_scale.sh)", fontsize=10)
+fig.suptitle("data-scale curve, ~117 M samples seen per point (epochs x samples; the "
+             "smallest 30 epochs) (bash scripts/data_scale.sh)", fontsize=9)
 fig.tight_layout()
 fig.savefig("docs/figures/issue13_data_scale.png", dpi=110)
 rows = ["| training sims | samples | epochs | test rel. residual | drift off | drift on |",
         "|---|---|---|---|---|---|"]
 for p in pts:
+    off = next(r for r in loop["runs"] if r["network"] == f"sims{p[4]:02d}"
+               and r["scene"] == "dam_obstacles_off")
+    off = f"{100 * p[2]:.1f}%" if off["status"] == "ok" else off["status"]
     on = f"{100 * p[3]['drift']:.1f}%" if p[3]["status"] == "ok" else p[3]["status"]
-    rows.append(f"| {p[4]} | {p[0] / 1e6:.1f} M | {p[5]} | {p[1]:.3f} | {100 * p[2]:.1f}% | {on} |")
+    rows.append(f"| {p[4]} | {p[0] / 1e6:.1f} M | {p[5]} | {p[1]:.3f} | {off} | {on} |")
 Path("docs/figures/issue13_data_scale.md").write_text("\n".join(rows) + "\n")
 print("\n".join(rows))
 PY
