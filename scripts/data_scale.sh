@@ -58,12 +58,12 @@ import yaml
 out = Path(sys.argv[1])
 loop = json.loads((out / "table" / "loop.json").read_text())
 pts = []
-for name in sorted(p.name for p in out.glob("sims*") if (p / "metrics.json").exists()):
+for name in sorted({r["network"] for r in loop["runs"]} - {"pcg"}):  # the table's networks
     m = json.loads((out / name / "metrics.json").read_text())
     runs = {r["scene"]: r for r in loop["runs"] if r["network"] == name}
     epochs = yaml.safe_load((out / name / ".hydra" / "config.yaml").read_text())
     pts.append((m["hparams"]["train_samples"], loop["test_residual"].get(name),
-                runs["dam_obstacles_off"]["drift"], runs["dam_obstacles_on"],
+                runs["dam_obstacles_off"], runs["dam_obstacles_on"],
                 m["hparams"]["train_sims"], epochs["trainer"]["max_epochs"]))
 pcg = {r["scene"]: r["drift"] for r in loop["runs"] if r["network"] == "pcg"}
 fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -71,10 +71,10 @@ n = [p[0] / 1e6 for p in pts]
 ax[0].plot(n, [p[1] for p in pts], "o-")
 ax[0].set(xscale="log", xlabel="training samples (M)", ylabel="test rel. residual (s13 test)",
           title="test residual (PCG's states)")
-off_ok = [(x, 100 * p[2]) for x, p in zip(n, pts) if p[2] != float("inf")]
+off_ok = [(x, 100 * p[2]["drift"]) for x, p in zip(n, pts) if p[2]["status"] == "ok"]
 ax[1].plot(*zip(*off_ok), "o-", label="correction off")
 for x, p in zip(n, pts):
-    if p[2] == float("inf"):
+    if p[2]["status"] != "ok":
         ax[1].axvline(x, color="C0", lw=0.8, ls="--")
         ax[1].text(x, 40, " off: failed", rotation=90, fontsize=7, color="C0")
 on = [(x, 100 * p[3]["drift"]) for x, p in zip(n, pts) if p[3]["status"] == "ok"]
@@ -96,9 +96,7 @@ fig.savefig("docs/figures/issue13_data_scale.png", dpi=110)
 rows = ["| training sims | samples | epochs | test rel. residual | drift off | drift on |",
         "|---|---|---|---|---|---|"]
 for p in pts:
-    off = next(r for r in loop["runs"] if r["network"] == f"sims{p[4]:02d}"
-               and r["scene"] == "dam_obstacles_off")
-    off = f"{100 * p[2]:.1f}%" if off["status"] == "ok" else off["status"]
+    off = f"{100 * p[2]['drift']:.1f}%" if p[2]["status"] == "ok" else p[2]["status"]
     on = f"{100 * p[3]['drift']:.1f}%" if p[3]["status"] == "ok" else p[3]["status"]
     rows.append(f"| {p[4]} | {p[0] / 1e6:.1f} M | {p[5]} | {p[1]:.3f} | {off} | {on} |")
 Path("docs/figures/issue13_data_scale.md").write_text("\n".join(rows) + "\n")

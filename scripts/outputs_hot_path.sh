@@ -3,8 +3,9 @@
 # 1. the step with output.meshes_every=0 (and no renders) now against the code before
 #    the meshes existed (BEFORE, a commit: checked out into a temporary worktree), the two
 #    in turn five times, dam_obstacles R = 48, 60 frames; medians of step_ms;
-# 2. why the step with meshes *on* is slower at all: the same simulation with nothing,
-#    a 4 ms sleep, or a mesh between frames (any idle gap costs the next step).
+# 2. whether work between frames moves the step: the same simulation with nothing, a
+#    4 ms sleep, or a mesh between frames, in one process (README: it did not, within
+#    noise, on 2026-12-15).
 #   bash scripts/outputs_hot_path.sh [BEFORE]
 set -euo pipefail
 cd "$(dirname "$0")/.."

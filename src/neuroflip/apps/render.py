@@ -16,6 +16,7 @@ from pathlib import Path
 
 
 def _main(argv=None):
+    from neuroflip.viz.blender import BlenderMissing
     from neuroflip.viz.video import SOURCES, NothingToRender
 
     ap = argparse.ArgumentParser(prog="neuroflip-render", description=__doc__.split("\n")[0])
@@ -52,10 +53,7 @@ def _main(argv=None):
             _video(run_dir, a)
         if stills:
             _stills(run_dir, stills, a)
-    except NothingToRender as e:
-        print(f"neuroflip-render: error: {e}", file=sys.stderr)
-        return 2
-    except FileNotFoundError as e:
+    except (NothingToRender, FileNotFoundError, BlenderMissing) as e:
         print(f"neuroflip-render: error: {e}", file=sys.stderr)
         return 2
     return 0
@@ -86,21 +84,15 @@ def _video(run_dir, a):
 
 
 def _stills(run_dir, frames, a):
-    import numpy as np
-
-    from neuroflip.viz.blender import BlenderMissing, render_stills
-    from neuroflip.viz.video import run_info, scene_camera
+    from neuroflip.viz.blender import render_stills
+    from neuroflip.viz.video import run_extent, run_info, scene_camera
 
     info = run_info(run_dir)
-    if not info.get("grid"):
+    extent = run_extent(info)
+    if extent is None:
         raise FileNotFoundError(f"{run_dir}/summary.json (the domain's size) is missing")
-    extent = np.asarray(info["grid"], np.float64) * float(info["dx"])
-    try:
-        paths = render_stills(run_dir, frames, run_dir / "stills", extent, a.engine,
-                              a.samples, 2 * a.width, 2 * a.height, scene_camera(info))
-    except BlenderMissing as e:
-        print(f"neuroflip-render: error: {e}", file=sys.stderr)
-        sys.exit(2)
+    paths = render_stills(run_dir, frames, run_dir / "stills", extent, a.engine, a.samples,
+                          2 * a.width, 2 * a.height, scene_camera(info))
     for p in paths:
         print(p)
 

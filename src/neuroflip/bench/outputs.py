@@ -26,8 +26,6 @@ SETTINGS = {  # name: output.* keys (every K frames where 1)
 
 
 def _cfg(cfg, oc, keys):
-    from neuroflip.pipeline.simulate import check_outputs
-
     c = with_scene(cfg, str(oc.scene), "outputs.scene")
     OmegaConf.set_struct(c, False)
     c.output = OmegaConf.load(Path(CONF_DIR) / "simulate.yaml").output
@@ -37,7 +35,6 @@ def _cfg(cfg, oc, keys):
     OmegaConf.update(c, "resolution", int(oc.resolution))
     OmegaConf.update(c, "frames", int(oc.frames))
     OmegaConf.update(c, "progress", False)
-    check_outputs(c.output)
     return c
 
 

@@ -35,12 +35,19 @@ def _fmt(v):
     return v
 
 
-def write_json_atomic(path, obj):
+def write_bytes_atomic(path, data: bytes):
+    """``data`` to ``path`` through ``path.tmp`` and a rename: a reader never finds a
+    half-written file."""
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, default=_json_default)
+    with open(tmp, "wb") as f:
+        f.write(data)
     os.replace(tmp, path)
+    return path
+
+
+def write_json_atomic(path, obj):
+    write_bytes_atomic(path, json.dumps(obj, indent=2, default=_json_default).encode())
 
 
 def _json_default(o):

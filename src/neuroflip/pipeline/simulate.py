@@ -34,16 +34,15 @@ def _render(sim, path, frame, out):
 
 def _meshes(sim, mesh_dir, frame, out, obstacles):
     """The liquid's mesh of this frame; the obstacles' once (``obstacles`` False)."""
-    from neuroflip.viz.mesh import level_set_mesh, write_mesh
+    from neuroflip.viz.mesh import level_set_mesh, obstacle_mesh, write_mesh
 
     fmt = str(out.mesh_format)
     liquid = level_set_mesh(sim.phi, sim.dx, out.mesh_smoothing, out.mesh_upsample)
     if liquid is not None:
         write_mesh(liquid, mesh_dir / f"frame_{frame:06d}.{fmt}", fmt)
-    if not obstacles and sim.solid_sdf is not None:
-        solid = level_set_mesh(sim.solid_sdf / sim.dx, sim.dx, 0.0, out.mesh_upsample)
-        if solid is not None:
-            write_mesh(solid, mesh_dir / f"obstacles.{fmt}", fmt)
+    solid = None if obstacles else obstacle_mesh(sim, out.mesh_upsample)
+    if solid is not None:
+        write_mesh(solid, mesh_dir / f"obstacles.{fmt}", fmt)
     return True
 
 

@@ -237,6 +237,7 @@ def conserve_region_volume(p, d, nbr, diag, label, singular, counts, surface=Fal
     air = np.zeros(nr)
     nsurf = np.zeros(nr)
     mean = np.zeros(nr)
+    coupling = np.empty(p.shape[0])  # a_c
     for c in range(p.shape[0]):
         q = label[c]
         lap = -diag[c] * p[c]
@@ -248,6 +249,7 @@ def conserve_region_volume(p, d, nbr, diag, label, singular, counts, surface=Fal
                 k += 1
         res[q] += d[c] - lap
         a = diag[c] - k
+        coupling[c] = a
         air[q] += a
         if a > 0.5:  # an AIR face couples by 1/theta >= 1
             nsurf[q] += 1
@@ -263,13 +265,8 @@ def conserve_region_volume(p, d, nbr, diag, label, singular, counts, surface=Fal
     for c in range(p.shape[0]):
         q = label[c]
         if surface and not singular[q]:
-            k = 0
-            for m in range(6):
-                if nbr[c, m] >= 0:
-                    k += 1
-            a = diag[c] - k
-            if a > 0.5:
-                p[c] += shift[q] / a
+            if coupling[c] > 0.5:
+                p[c] += shift[q] / coupling[c]
         else:
             p[c] += shift[q]
     return shift
@@ -359,7 +356,7 @@ def gather_from_grid(grid, cells, out):
 
 
 def mass_fix_mode(value) -> str | None:
-    """``solver.mass_fix``: false/off (None), true (the surface mode) or a mode name."""
+    """``solver.mass_fix``: false/off (None), true (the shift mode) or a mode name."""
     if value is None or value is False or str(value).lower() in ("false", "off", "none"):
         return None
     if value is True or str(value).lower() == "true":

@@ -15,10 +15,11 @@ never sees them.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
+
+from neuroflip.io.runs import write_bytes_atomic
 
 MESH_FORMATS = ("ply", "obj")
 
@@ -85,18 +86,18 @@ def write_mesh(mesh, path, fmt=None):
     fmt = fmt or path.suffix.lstrip(".")
     if fmt not in MESH_FORMATS:
         raise ValueError(f"mesh format {fmt!r}: one of {MESH_FORMATS}")
-    tmp = path.with_name(path.name + ".tmp")
     data = mesh.export(file_type=fmt)
-    with open(tmp, "wb") as f:
-        f.write(data if isinstance(data, bytes) else data.encode())
-    os.replace(tmp, path)
-    return path
+    return write_bytes_atomic(path, data if isinstance(data, bytes) else data.encode())
+
+
+def obstacle_mesh(sim, upsample=1):
+    """The obstacles of a Simulation from their signed distance (never smoothed); None
+    without obstacles."""
+    if sim.solid_sdf is None:
+        return None
+    return level_set_mesh(sim.solid_sdf / sim.dx, sim.dx, 0.0, upsample)
 
 
 def simulation_meshes(sim, smoothing=0.0, upsample=1):
     """(liquid, obstacles) meshes of a Simulation's current state (either may be None)."""
-    liquid = level_set_mesh(sim.phi, sim.dx, smoothing, upsample)
-    obstacles = None
-    if sim.solid_sdf is not None:
-        obstacles = level_set_mesh(sim.solid_sdf / sim.dx, sim.dx, 0.0, upsample)
-    return liquid, obstacles
+    return level_set_mesh(sim.phi, sim.dx, smoothing, upsample), obstacle_mesh(sim, upsample)

@@ -48,6 +48,13 @@ def run_info(run_dir):
         return {}
 
 
+def run_extent(info):
+    """The run's domain size in metres (grid x dx from its summary), None without one."""
+    if not info.get("grid"):
+        return None
+    return np.asarray(info["grid"], np.float64) * float(info["dx"])
+
+
 def scene_camera(info):
     """The run's ``scene.camera`` (azimuth, elevation, distance), {} for the default."""
     return dict(((info.get("config") or {}).get("scene") or {}).get("camera") or {})
@@ -71,8 +78,7 @@ def mesh_frames(files, run_dir, info, width, height):
 
     from neuroflip.viz.render import render_meshes
 
-    extent = np.asarray(info["grid"], np.float64) * float(info["dx"]) if info.get("grid") \
-        else None
+    extent = run_extent(info)
     obstacles = None
     for p in sorted((Path(run_dir) / "meshes").glob("obstacles.*")):
         obstacles = trimesh.load(p, force="mesh")
