@@ -215,7 +215,7 @@ def test_stored_ghost_fluid_target_meets_its_tolerance_from_the_file_alone(tmp_p
     from neuroflip.learn.model import frame_losses
 
     batch = collate_frames([dict(frame_sample("beta2", arrays, attrs), name="f")])
-    _, _, rel = frame_losses(batch["p"].to(torch.float64), {
+    _, _, rel, _ = frame_losses(batch["p"].to(torch.float64), {
         k: (v.to(torch.float64) if k in ("div", "diag") else v) for k, v in batch.items()})
     assert float(rel[0]) < 1e-4
     c = subprocess.run([DATA, "check", str(out), "--no-progress"], capture_output=True, text=True)

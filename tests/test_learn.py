@@ -94,9 +94,9 @@ def test_ld_of_pcg_target_is_at_tolerance_and_of_zero_is_mean_square_div(tiny):
     assert torch.isclose(ld_zero, msd, rtol=1e-12)
     # the training path (float32 batches) agrees
     batch = collate_frames([dict(s, name="f")])
-    lp, ld, rel = frame_losses(batch["p"], batch)
+    lp, ld, rel, _ = frame_losses(batch["p"], batch)
     assert float(lp.max()) == 0.0 and float(rel[0]) < 1e-4
-    _, ld0, rel0 = frame_losses(torch.zeros_like(batch["p"]), batch)
+    _, ld0, rel0, _ = frame_losses(torch.zeros_like(batch["p"]), batch)
     assert torch.isclose(ld0.mean(), (batch["div"] ** 2).mean()) and torch.isclose(
         rel0[0], torch.tensor(1.0))
 

@@ -19,7 +19,7 @@ from neuroflip.learn.model import PressureModule, load_pressure_module
 from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT, NNSolver
 from neuroflip.learn.units import pressure_columns, unit_scale
 from neuroflip.pipeline.config import CONF_DIR, build_simulation
-from neuroflip.pipeline.train import train
+from neuroflip.pipeline.train import TrainConfigError, train
 from neuroflip.sim.families import make_scene
 from neuroflip.sim.scene import SceneSpec
 from neuroflip.sim.simulation import RECORD_FIELDS
@@ -267,3 +267,46 @@ def test_frame_normalised_loss_weighs_frames_by_relative_error():
     torch.testing.assert_close(raw[0], 1e6 * a[0] * (p ** 2).mean())
     with pytest.raises(ValueError):
         frame_losses(pred, batch(1.0), "cells")
+
+
+def test_volume_term_is_the_net_flux_through_the_surface():
+    """loss.w_v's term: a closed chain (Neumann ends) has zero summed residual for any
+    prediction; with an AIR face at one end the summed residual is the flux the
+    prediction passes through it, sum(d) + p_end, and the term is its square per cell."""
+    from neuroflip.learn.model import frame_losses
+
+    g = torch.Generator().manual_seed(1)
+    n = 40
+    nbr = torch.full((n, 6), -1, dtype=torch.int64)
+    nbr[1:, 0] = torch.arange(n - 1)
+    nbr[:-1, 1] = torch.arange(1, n)
+    closed = torch.full((n,), 2.0, dtype=torch.float64)
+    closed[0] = closed[-1] = 1.0
+    div = torch.randn(n, generator=g, dtype=torch.float64)
+    pred = torch.randn(n, generator=g, dtype=torch.float64)
+    frame = torch.zeros(n, dtype=torch.int64)
+    b = {"p": pred, "div": div - div.mean(), "nbr": nbr, "diag": closed, "frame": frame}
+    assert float(frame_losses(pred, b)[3][0]) < 1e-20
+    opened = closed.clone()
+    opened[-1] += 1.0  # an AIR neighbour (p = 0) beyond the last cell
+    b = {"p": pred, "div": div, "nbr": nbr, "diag": opened, "frame": frame}
+    lv = frame_losses(pred, b)[3]
+    torch.testing.assert_close(lv[0], (div.sum() + pred[-1]) ** 2 / n)
+
+
+def test_volume_term_trains_and_is_kept_in_the_checkpoint(substeps_data, tmp_path):
+    every, _ = substeps_data
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        cfg = compose("train", overrides=[
+            f"data.path={every}", f"run_dir={tmp_path}", "data.num_workers=0",
+            "trainer.max_epochs=1", "+trainer.limit_train_batches=3",
+            "+trainer.limit_val_batches=2", "+trainer.limit_test_batches=2",
+            "trainer.enable_progress_bar=false", "loss.w_v=0.5"])
+    out = train(cfg, tmp_path)
+    assert np.isfinite(out["metrics"]["val/L_v"]) and out["hparams"]["w_v"] == 0.5
+    assert load_pressure_module(out["last_checkpoint"]).hparams.w_v == 0.5
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        bad = compose("train", overrides=[f"data.path={every}", f"run_dir={tmp_path}",
+                                          "loss.w_v=-1"])
+    with pytest.raises(TrainConfigError):
+        train(bad, tmp_path)

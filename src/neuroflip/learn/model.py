@@ -53,11 +53,20 @@ LOSS_NORMS = ("none", "frame")
 
 
 def frame_losses(pred, batch, norm="none"):
-    """Per-cell L_p, L_d and per-frame relative residual of the predicted pressure.
+    """Per-cell L_p, L_d, per-frame relative residual and per-frame volume term of the
+    predicted pressure.
+
+    The volume term of a frame is (sum of its residual)^2 / its cell count: the summed
+    residual of a FLUID region that touches AIR is the net flux the prediction adds
+    through its surface (a closed region's is zero for any prediction), so this is the
+    frame's net volume error, as a per-cell square like L_d (iid errors give about L_d,
+    a bias b of every cell n b^2). It is summed over the whole frame, not region by
+    region, so regions' errors of opposite sign cancel.
 
     ``norm="frame"``: each cell's L_p divided by its frame's mean squared target and its
-    L_d by the frame's mean squared d_hat, so that every frame weighs by its relative
-    errors, whatever its scale (the relative residual squared is then L_d's frame mean).
+    L_d (and the frame's volume term) by the frame's mean squared d_hat, so that every
+    frame weighs by its relative errors, whatever its scale (the relative residual
+    squared is then L_d's frame mean).
     """
     lp = (batch["p"] - pred) ** 2
     r = batch["div"] - apply_L(pred, batch["nbr"], batch["diag"])
@@ -67,23 +76,30 @@ def frame_losses(pred, batch, norm="none"):
     rr = torch.zeros(nf, dtype=pred.dtype).index_add_(0, f, ld.detach())
     dd = torch.zeros(nf, dtype=pred.dtype).index_add_(0, f, batch["div"] ** 2)
     rel = torch.sqrt(rr / dd.clamp(min=1e-30))
+    cnt = torch.zeros(nf, dtype=pred.dtype).index_add_(0, f, torch.ones_like(pred))
+    rs = torch.zeros(nf, dtype=pred.dtype).index_add_(0, f, r)
+    lv = rs ** 2 / cnt.clamp(min=1.0)
     if norm == "frame":
-        cnt = torch.zeros(nf, dtype=pred.dtype).index_add_(0, f, torch.ones_like(pred))
         pp = torch.zeros(nf, dtype=pred.dtype).index_add_(0, f, batch["p"] ** 2)
         lp = lp / (pp / cnt).clamp(min=1e-30)[f]
         ld = ld / (dd / cnt).clamp(min=1e-30)[f]
+        lv = lv / (dd / cnt).clamp(min=1e-30)
     elif norm != "none":
         raise ValueError(f"loss.normalize={norm!r}: one of {list(LOSS_NORMS)}")
-    return lp, ld, rel
+    return lp, ld, rel, lv
 
 
 class PressureModule(L.LightningModule):
-    """loss = mean over FLUID cells of L_p + w * L_d (the paper's Eq. 9, as a mean)."""
+    """loss = mean over FLUID cells of L_p + w * L_d (the paper's Eq. 9, as a mean), plus
+    ``w_v`` times the volume term of :func:`frame_losses` (0, the paper, leaves it out)."""
 
     def __init__(self, features="beta2", activation="relu", layers=4, width_mult=2, w=1.0,
                  lr=1e-3, weight_decay=0.0, feat_mean=None, feat_std=None, p_scale=1.0,
-                 units="p_hat", lr_schedule="constant", lr_min_ratio=0.01, loss_norm="none"):
+                 units="p_hat", lr_schedule="constant", lr_min_ratio=0.01, loss_norm="none",
+                 w_v=0.0):
         super().__init__()
+        if not float(w_v) >= 0:
+            raise ValueError(f"loss.w_v={w_v!r}: a number >= 0")
         if loss_norm not in LOSS_NORMS:
             raise ValueError(f"loss.normalize={loss_norm!r}: one of {list(LOSS_NORMS)}")
         check_variant(features)
@@ -100,9 +116,14 @@ class PressureModule(L.LightningModule):
 
     def model_step(self, batch, stage):
         pred = self(batch["x"])
-        lp, ld, rel = frame_losses(pred, batch, self.hparams.get("loss_norm", "none"))
+        lp, ld, rel, lv = frame_losses(pred, batch, self.hparams.get("loss_norm", "none"))
         l_p, l_d = lp.mean(), ld.mean()
+        # the volume term weighs each frame by its cells, like L_p and L_d
+        l_v = lv.sum() / len(pred)
         loss = l_p + self.hparams.w * l_d
+        w_v = float(self.hparams.get("w_v", 0.0))
+        if w_v:
+            loss = loss + w_v * l_v
         if not torch.isfinite(loss):
             raise FloatingPointError(f"{stage} loss is {loss.item()} on frame(s) "
                                      f"{', '.join(batch['names'])}")
@@ -113,6 +134,7 @@ class PressureModule(L.LightningModule):
         kw = {"on_epoch": True, "batch_size": bs, "sync_dist": True}
         self.log(f"{stage}/L_p", l_p, on_step=on_step, **kw)
         self.log(f"{stage}/L_d", l_d, on_step=on_step, **kw)
+        self.log(f"{stage}/L_v", l_v, on_step=on_step, **kw)
         self.log(f"{stage}/loss", loss, on_step=on_step, prog_bar=True, **kw)
         self.log(f"{stage}/rel_residual", rel.mean(), on_step=False, prog_bar=stage != "train",
                  **kw)
@@ -150,7 +172,7 @@ def load_pressure_module(path, map_location="cpu") -> PressureModule:
         hp = ckpt["hyper_parameters"]
         m = PressureModule(**{k: v for k, v in hp.items() if k in (
             "features", "activation", "layers", "width_mult", "w", "lr", "weight_decay",
-            "units", "lr_schedule", "lr_min_ratio", "loss_norm")})
+            "units", "lr_schedule", "lr_min_ratio", "loss_norm", "w_v")})
         m.load_state_dict(ckpt["state_dict"])
     except Exception as e:  # torch raises many types for a damaged file
         raise ValueError(f"checkpoint {path}: unreadable ({type(e).__name__}: {e})") from None

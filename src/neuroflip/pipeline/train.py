@@ -72,6 +72,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     loss_norm = cfg.loss.get("normalize", "none")
     if loss_norm not in LOSS_NORMS:
         raise TrainConfigError(f"loss.normalize={loss_norm!r}: one of {list(LOSS_NORMS)}")
+    w_v = float(cfg.loss.get("w_v", 0.0))
+    if not w_v >= 0:
+        raise TrainConfigError(f"loss.w_v={w_v}: a number >= 0")
     noise = float(cfg.data.get("p_prev_noise", 0.0))
     if not noise >= 0:
         raise TrainConfigError(f"data.p_prev_noise={noise}: a number >= 0")
@@ -90,7 +93,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                             feat_mean=mean, feat_std=std, p_scale=p_scale, units=units,
                             lr_schedule=schedule,
                             lr_min_ratio=float(cfg.model.get("lr_min_ratio", 0.01)),
-                            loss_norm=loss_norm)
+                            loss_norm=loss_norm, w_v=w_v)
     log.info("features=%s (dim %d), activation=%s, w=%g: %d parameters; %d/%d/%d frames, "
              "%d training simulations, %d training samples", variant, VARIANTS[variant],
              cfg.model.activation, cfg.loss.w, n_parameters(module.net),
@@ -115,7 +118,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     hp = {"features": variant, "w": float(cfg.loss.w), "activation": cfg.model.activation,
           "layers": int(cfg.model.layers), "lr": float(cfg.model.lr), "seed": int(cfg.seed),
           "units": units, "lr_schedule": schedule, "p_prev_noise": noise,
-          "loss_norm": loss_norm,
+          "loss_norm": loss_norm, "w_v": w_v,
           "parameters": n_parameters(module.net), "train_sims": len(dm.splits["train"].sims),
           "train_samples": dm.train_samples}
     final = {f"hp/{k.replace('/', '_')}": metrics[k] for k in
