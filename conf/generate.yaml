@@ -20,6 +20,8 @@ driver:              # what advances the simulations (the targets are always PCG
   warmup_frames: 8
   max_residual: 10.0 # nn: a prediction beyond this stops that simulation (its frames so far kept)
   mass_fix: false
+  max_courant: null  # nn: a prediction changing a face velocity by more than this many cells
+                     # per step (PCG's stay below 1) is a failure like max_residual's; null: off
   fallback: error    # nn: error (a prediction beyond max_residual stops that simulation) or pcg
                      # (that step is PCG's and the simulation goes on: the states stay near the
                      # network's own without leaving the rails; DAgger's mixed policy)

@@ -310,3 +310,15 @@ def test_volume_term_trains_and_is_kept_in_the_checkpoint(substeps_data, tmp_pat
                                           "loss.w_v=-1"])
     with pytest.raises(TrainConfigError):
         train(bad, tmp_path)
+
+
+def test_driver_courant_guard_is_part_of_the_datasets_identity_only_when_set():
+    from omegaconf import OmegaConf
+
+    from neuroflip.pipeline.generate import driver_config
+
+    base = {"name": "nn", "checkpoint": str(DEFAULT_CHECKPOINT), "fallback": "pcg"}
+    off = driver_config(OmegaConf.create({"driver": {**base, "max_courant": None}}))
+    assert "max_courant" not in off  # datasets made before the key agree
+    on = driver_config(OmegaConf.create({"driver": {**base, "max_courant": 2.0}}))
+    assert on["max_courant"] == 2.0

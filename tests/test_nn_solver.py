@@ -66,6 +66,43 @@ def test_blow_up_stops_with_the_frame_named_or_falls_back(compose_sim_cfg):
     assert rows[-1]["pcg_fallbacks"] >= 1 and rows[-1]["solver_residual"] <= 1e-5
 
 
+def test_face_change_bound_is_exact_on_a_chain():
+    """max_face_change: FLUID-FLUID faces change by |p_n - p_c|; a cell's AIR faces by at
+    most |p_c| times its summed AIR coupling (diag minus its FLUID neighbours)."""
+    from neuroflip.sim.poisson import max_face_change
+
+    n = 5
+    nbr = np.full((n, 6), -1, dtype=np.int32)
+    nbr[1:, 0] = np.arange(n - 1)
+    nbr[:-1, 1] = np.arange(1, n)
+    diag = np.array([1.0, 2.0, 2.0, 2.0, 2.0])  # the last cell: 1 FLUID face, 1 AIR face
+    p = np.array([0.0, 0.1, 0.3, 0.2, 0.1])
+    assert max_face_change(p, nbr, diag) == pytest.approx(0.2)
+    diag[-1] = 1.0 + 1.0 / 0.05  # the surface 5% of the way to the AIR centre
+    assert max_face_change(p, nbr, diag) == pytest.approx(0.1 * 20.0)
+    assert max_face_change(np.zeros(0), nbr[:0], diag[:0]) == 0.0
+
+
+def test_courant_guard_stops_or_falls_back(compose_sim_cfg):
+    """solver.max_courant: a prediction that moves a face by more than the bound fails like
+    one beyond max_residual (named in the error), or is PCG's with fallback=pcg."""
+    with pytest.raises(ConfigError, match="solver.max_courant"):
+        NNSolver(max_courant=0)
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"),
+                           solver=NNSolver(warmup_frames=1, max_courant=1e-12))
+    sim.advance_frame()
+    with pytest.raises(SimulationError, match="max_courant"):
+        sim.advance_frame()
+    solver = NNSolver(warmup_frames=1, max_courant=1e-12, fallback="pcg")
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
+    rows = [sim.advance_frame() for _ in range(3)]
+    assert rows[-1]["pcg_fallbacks"] >= 1 and rows[-1]["solver_residual"] <= 1e-5
+    solver = NNSolver(warmup_frames=1, max_courant=1e9)  # a bound nothing reaches: no change
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
+    rows = [sim.advance_frame() for _ in range(3)]
+    assert rows[-1]["pcg_fallbacks"] == 0 and rows[-1]["solver_iters"] == rows[-1]["substeps"]
+
+
 def test_bad_checkpoints_fail_before_the_simulation(tmp_path):
     with pytest.raises(ConfigError, match="solver.checkpoint"):
         NNSolver(checkpoint=tmp_path / "missing.ckpt")

@@ -5,6 +5,7 @@ warmup_frames: 8      # K: the first frames are solved by PCG to initialise pres
 device: cpu           # cuda when a GPU is present
 threads: null         # torch threads; null = torch's default
 max_residual: 10.0    # a prediction with a larger relative residual (or NaN) is a failure...
+max_courant: null     # ...and so is one changing a face velocity by more than this many cells per step (null: off)
 fallback: error       # ...that stops the run (error) or is re-solved by PCG and counted (pcg)
 pcg_tol: 1.0e-5
 chunk: 32768         # cells per forward block (keeps activations in cache)

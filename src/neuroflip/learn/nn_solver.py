@@ -53,7 +53,8 @@ class NNSolver(PressureSolver):
 
     def __init__(self, checkpoint=None, warmup_frames=8, device="cpu", threads=None,
                  max_residual=10.0, fallback="error", pcg_tol=1e-5, features=None,
-                 warm_start=False, chunk=32768, precision="fp32", mass_fix=False):
+                 warm_start=False, chunk=32768, precision="fp32", mass_fix=False,
+                 max_courant=None):
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError("solver.device", device, "cpu (no CUDA device is visible)")
@@ -79,6 +80,17 @@ class NNSolver(PressureSolver):
             ok = False
         if not ok:
             raise ConfigError("solver.max_residual", max_residual, "a number > 0")
+        if max_courant is not None:
+            try:
+                ok = float(max_courant) > 0
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ConfigError("solver.max_courant", max_courant, "null or a number > 0")
+        # a prediction whose largest face-velocity change (cells per step) exceeds this is
+        # a failure like a residual beyond max_residual (the residual alone misses a few
+        # faces' blow-up: the CFL stage stopped runs after steps with residual < 2)
+        self.max_courant = None if max_courant is None else float(max_courant)
         if precision not in PRECISIONS:
             raise ConfigError("solver.precision", precision, f"one of {list(PRECISIONS)}")
         # bf16: the folded linear layers and their input in bf16 (output read as fp32);
@@ -149,7 +161,14 @@ class NNSolver(PressureSolver):
             return self.pcg._solve(system, x0)
         p = self.predict(system)
         res = system.relative_residual(p) if np.all(np.isfinite(p)) else np.inf
-        if np.isfinite(res) and res <= self.max_residual:
+        ok = np.isfinite(res) and res <= self.max_residual
+        why = f"relative residual {res:.3g}, beyond solver.max_residual={self.max_residual}"
+        if ok and self.max_courant is not None:
+            change = system.max_face_change(p)
+            ok = change <= self.max_courant
+            why = (f"largest face-velocity change {change:.3g} cells per step, beyond "
+                   f"solver.max_courant={self.max_courant}")
+        if ok:
             return p, 1, res, True
         if self.fallback == "correct":
             self.corrections += 1
@@ -160,8 +179,7 @@ class NNSolver(PressureSolver):
             q, it, r, ok = self.pcg._solve(system, x0)
             return q, it, r, ok
         raise SimulationError(system.frame + 1, "pressure solve (nn)", res,
-                              f"the network's pressure has relative residual {res:.3g}, "
-                              f"beyond solver.max_residual={self.max_residual}")
+                              f"the network's pressure has {why}")
 
     def solve(self, system, x0=None) -> SolveResult:
         before, corrected = self.fallbacks, self.corrections

@@ -60,8 +60,11 @@ def driver_config(cfg) -> dict:
                           "the network that drives the simulations (a .ckpt path)")
     if d.get("fallback", "error") not in ("error", "pcg"):
         raise ConfigError("driver.fallback", d.get("fallback"), "error or pcg")
-    keys = ("name", "checkpoint", "warmup_frames", "max_residual", "mass_fix", "fallback")
+    keys = ("name", "checkpoint", "warmup_frames", "max_residual", "mass_fix", "fallback",
+            "max_courant")
     out = {k: d[k] for k in keys if k in d}
+    if out.get("max_courant") is None:  # the default: datasets made before agree
+        out.pop("max_courant", None)
     if out.get("fallback", "error") == "error":  # the default: datasets made before agree
         out.pop("fallback", None)
     return out

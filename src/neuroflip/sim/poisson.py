@@ -208,6 +208,39 @@ def residual_norm(d, p, nbr, diag):
     return np.sqrt(s)
 
 
+@njit(parallel=True, cache=True)
+def _face_changes(p, nbr, diag, out):
+    for c in prange(p.shape[0]):
+        m = 0.0
+        nf = 0
+        for d in range(6):
+            n = nbr[c, d]
+            if n >= 0:
+                nf += 1
+                a = abs(p[n] - p[c])
+                if a > m:
+                    m = a
+        air = diag[c] - nf  # the cell's summed AIR coupling (1 or 1/theta per AIR face)
+        if air > 1e-12:
+            a = abs(p[c]) * air
+            if a > m:
+                m = a
+        out[c] = m
+
+
+def max_face_change(p, nbr, diag) -> float:
+    """An upper bound of the largest change p_hat makes to a face velocity, in cells per
+    step (u -= (dx/dt) grad p_hat, so a FLUID-FLUID face changes by |p_n - p_c| and an
+    AIR face by |p_c| / theta, bounded here by |p_c| times the cell's summed AIR
+    coupling). PCG's solutions of the s13 data stay below 1 (0.83 at the largest impact
+    sampled); a prediction far beyond that blows the next step's CFL up."""
+    if not len(p):
+        return 0.0
+    out = np.empty(len(p))
+    _face_changes(np.asarray(p, np.float64), nbr, diag, out)
+    return float(out.max())
+
+
 @njit(cache=True)
 def conserve_region_volume(p, d, nbr, diag, label, singular, counts, surface=False):
     """Make each AIR-touching region's summed residual zero, in place; returns per region
@@ -438,6 +471,10 @@ class PoissonSystem:
             raise ValueError(f"mass fix mode {mode!r}: one of {MASS_FIX_MODES}")
         return conserve_region_volume(p, self.d_hat, self.nbr, self.diag, self.label,
                                       self.singular, self.counts, mode == "surface")
+
+    def max_face_change(self, p: np.ndarray) -> float:
+        """:func:`max_face_change` of p on this system (cells per step)."""
+        return max_face_change(p, self.nbr, self.diag)
 
     def relative_residual(self, p: np.ndarray) -> float:
         """||d_hat - L p|| / ||d_hat|| (0 when d_hat is zero and p solves it)."""
