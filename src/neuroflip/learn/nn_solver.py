@@ -43,6 +43,13 @@ def native_bf16() -> bool:
     return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
+def _positive(value) -> bool:
+    try:
+        return float(value) > 0
+    except (TypeError, ValueError):
+        return False
+
+
 class NNSolver(PressureSolver):
     name = "nn"
     # the features are read from the simulator's grids (PoissonSystem.live); a system
@@ -74,19 +81,10 @@ class NNSolver(PressureSolver):
                               f"({self.variant}); {path} was trained with it")
         if fallback not in ("error", "pcg", "correct"):
             raise ConfigError("solver.fallback", fallback, "error, pcg or correct")
-        try:
-            ok = float(max_residual) > 0
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
+        if not _positive(max_residual):
             raise ConfigError("solver.max_residual", max_residual, "a number > 0")
-        if max_courant is not None:
-            try:
-                ok = float(max_courant) > 0
-            except (TypeError, ValueError):
-                ok = False
-            if not ok:
-                raise ConfigError("solver.max_courant", max_courant, "null or a number > 0")
+        if max_courant is not None and not _positive(max_courant):
+            raise ConfigError("solver.max_courant", max_courant, "null or a number > 0")
         # a prediction whose largest face-velocity change (cells per step) exceeds this is
         # a failure like a residual beyond max_residual (the residual alone misses a few
         # faces' blow-up: the CFL stage stopped runs after steps with residual < 2)
