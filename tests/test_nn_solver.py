@@ -54,13 +54,18 @@ def test_warmup_frames_use_pcg(compose_sim_cfg):
     assert all(r["solver_iters"] == r["substeps"] for r in rows[3:])  # one pass per step
 
 
-def test_blow_up_stops_with_the_frame_named_or_falls_back(compose_sim_cfg):
+@pytest.mark.parametrize("guard, named", [({"max_residual": 1e-9}, "max_residual"),
+                                           ({"max_courant": 1e-12}, "max_courant")])
+def test_blow_up_stops_with_the_frame_named_or_falls_back(compose_sim_cfg, guard, named):
+    """A prediction beyond either bound (the residual's, or solver.max_courant's on the
+    largest face-velocity change) stops the run naming the frame and the bound, or is
+    PCG's with fallback=pcg."""
     sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"),
-                           solver=NNSolver(warmup_frames=1, max_residual=1e-9))
+                           solver=NNSolver(warmup_frames=1, **guard))
     sim.advance_frame()
-    with pytest.raises(SimulationError, match="frame 2"):
+    with pytest.raises(SimulationError, match=f"frame 2.*{named}"):
         sim.advance_frame()
-    solver = NNSolver(warmup_frames=1, max_residual=1e-9, fallback="pcg")
+    solver = NNSolver(warmup_frames=1, fallback="pcg", **guard)
     sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
     rows = [sim.advance_frame() for _ in range(3)]
     assert rows[-1]["pcg_fallbacks"] >= 1 and rows[-1]["solver_residual"] <= 1e-5
@@ -83,20 +88,9 @@ def test_face_change_bound_is_exact_on_a_chain():
     assert max_face_change(np.zeros(0), nbr[:0], diag[:0]) == 0.0
 
 
-def test_courant_guard_stops_or_falls_back(compose_sim_cfg):
-    """solver.max_courant: a prediction that moves a face by more than the bound fails like
-    one beyond max_residual (named in the error), or is PCG's with fallback=pcg."""
+def test_courant_guard_checks_its_bound_and_leaves_steps_under_it_alone(compose_sim_cfg):
     with pytest.raises(ConfigError, match="solver.max_courant"):
         NNSolver(max_courant=0)
-    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"),
-                           solver=NNSolver(warmup_frames=1, max_courant=1e-12))
-    sim.advance_frame()
-    with pytest.raises(SimulationError, match="max_courant"):
-        sim.advance_frame()
-    solver = NNSolver(warmup_frames=1, max_courant=1e-12, fallback="pcg")
-    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
-    rows = [sim.advance_frame() for _ in range(3)]
-    assert rows[-1]["pcg_fallbacks"] >= 1 and rows[-1]["solver_residual"] <= 1e-5
     solver = NNSolver(warmup_frames=1, max_courant=1e9)  # a bound nothing reaches: no change
     sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
     rows = [sim.advance_frame() for _ in range(3)]

@@ -160,12 +160,10 @@ class NNSolver(PressureSolver):
         p = self.predict(system)
         res = system.relative_residual(p) if np.all(np.isfinite(p)) else np.inf
         ok = np.isfinite(res) and res <= self.max_residual
-        why = f"relative residual {res:.3g}, beyond solver.max_residual={self.max_residual}"
+        change = None  # measured only where the residual passed and the guard is on
         if ok and self.max_courant is not None:
             change = system.max_face_change(p)
             ok = change <= self.max_courant
-            why = (f"largest face-velocity change {change:.3g} cells per step, beyond "
-                   f"solver.max_courant={self.max_courant}")
         if ok:
             return p, 1, res, True
         if self.fallback == "correct":
@@ -176,6 +174,9 @@ class NNSolver(PressureSolver):
             self.fallbacks += 1
             q, it, r, ok = self.pcg._solve(system, x0)
             return q, it, r, ok
+        why = (f"relative residual {res:.3g}, beyond solver.max_residual={self.max_residual}"
+               if change is None else f"largest face-velocity change {change:.3g} cells per "
+               f"step, beyond solver.max_courant={self.max_courant}")
         raise SimulationError(system.frame + 1, "pressure solve (nn)", res,
                               f"the network's pressure has {why}")
 
