@@ -133,9 +133,12 @@ outputs:             # neuroflip-bench task=outputs: what renders, meshes and vi
   output: {render_width: 960, render_height: 540, mesh_format: ply, mesh_smoothing: 1.0, mesh_upsample: 1}
 
 loop:                # neuroflip-bench task=loop: networks in the loop against PCG (issue 13)
-  networks: {}       # label: checkpoint (null = the shipped network); none given = the shipped one
+  networks: {}       # label: checkpoint (null = the shipped network), or label: {checkpoint: ..., solver
+                     # options, e.g. iterations: 2}; none given = the shipped one
   mass_fix: [false]  # each network with each setting (solver.mass_fix)
   pcg: true          # PCG on every scene too: the reference the targets compare with
+  solvers: {}        # label: solver config (over conf/solver/NAME.yaml), run like the networks, e.g.
+                     #   {jacobi1: {name: jacobi, tol: null, max_iters: 1, check_every: 1, warm_start: true}}
   reuse: true        # keep each run in RUN_DIR/runs/ and measure again only what changed (checkpoint, scene)
   only: null         # a subset of the scenes below by name, e.g. [dam_obstacles_off]
   test_data: null    # a dataset: every network's mean relative residual on its test split

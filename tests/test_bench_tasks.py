@@ -112,16 +112,23 @@ def test_loop_task_measures_each_network_once_per_run_dir(tmp_path):
     run it already measured (the ablation's table grows one network at a time)."""
     scene = ("loop.scenes=[{name: dam_obstacles_off, scene: dam_obstacles, resolution: 16, "
              "frames: 3, sim: {volume_correction: false, jitter: 1.0}}]")
-    out, text = bench(tmp_path, "task=loop", scene)
+    jac = ("+loop.solvers={jacobi1: {name: jacobi, tol: null, max_iters: 1, warm_start: true, "
+           "warmup_frames: 1}}")
+    nets = "+loop.networks={shipped: null, shipped_it2: {checkpoint: null, iterations: 2}}"
+    out, text = bench(tmp_path, "task=loop", scene, jac, nets, "nn.warmup_frames=1")
     res = json.loads((out / "loop.json").read_text())
     assert [(r["network"], r["scene"]) for r in res["runs"]] == [
-        ("pcg", "dam_obstacles_off"), ("shipped", "dam_obstacles_off")]
+        ("pcg", "dam_obstacles_off"), ("jacobi1", "dam_obstacles_off"),
+        ("shipped", "dam_obstacles_off"), ("shipped_it2", "dam_obstacles_off")]
+    assert res["runs"][1]["residual_median"] > 1e-3  # one sweep a step, not PCG
+    assert res["runs"][2]["volume_ratio"] != res["runs"][3]["volume_ratio"]  # two passes
     assert all(r["status"] == "ok" and len(r["volume_ratio"]) == 4 for r in res["runs"])
     assert "shipped_dam_obstacles_off_drift_minus_pcg" in text
+    assert "shipped_it2_dam_obstacles_off_drift_minus_pcg" in text
     assert (out / "loop.md").exists() and (out / "loop_volume.png").exists()
     assert "kept from an earlier call" not in text
-    _, again = bench(tmp_path, "task=loop", scene)
-    assert again.count("kept from an earlier call") == 2
+    _, again = bench(tmp_path, "task=loop", scene, jac, nets, "nn.warmup_frames=1")
+    assert again.count("kept from an earlier call") == 4
     res2 = json.loads((out / "loop.json").read_text())
     assert [r["volume_ratio"] for r in res2["runs"]] == [r["volume_ratio"] for r in res["runs"]]
 

@@ -52,11 +52,36 @@ def train_cfg(tmp_path, data, *overrides):
 
 def test_feature_dimensions(tiny):
     arrays, attrs = _frame(tiny)
-    cells, *_ = frame_system(arrays["flags"], arrays["div"], attrs["border"])
-    for v, dim in (("beta", 19), ("beta1", 30), ("beta2", 28)):
-        x = build_features(v, cells, arrays)
+    cells, nbr, diag, d = frame_system(arrays["flags"], arrays["div"], attrs["border"])
+    for v, dim in (("beta", 19), ("beta1", 30), ("beta2", 28), ("beta2r", 36)):
+        x = build_features(v, cells, arrays, (nbr, diag, d))
         assert x.shape == (len(cells), dim) == (len(cells), VARIANTS[v])
         assert len(feature_names(v)) == dim and np.isfinite(x).all()
+
+
+def test_residual_features_are_the_residual_of_p_prev(tiny):
+    """beta2r's extra columns: d_hat - L p_prev at the cell and at each FLUID neighbour
+    (0 elsewhere) and the diagonal; with p_prev replaced by the frame's own solution the
+    residual columns vanish (to PCG's tolerance)."""
+    arrays, attrs = _frame(tiny, 2)
+    cells, nbr, diag, d = frame_system(arrays["flags"], arrays["div"], attrs["border"],
+                                       arrays.get("diag"))
+    x = build_features("beta2r", cells, arrays, (nbr, diag, d))
+    np.testing.assert_array_equal(x[:, :28], build_features("beta2", cells, arrays))
+    pp = arrays["p_prev"][cells[:, 0], cells[:, 1], cells[:, 2]].astype(np.float32)
+    r = d - apply_L(torch.from_numpy(pp.astype(np.float64)), torch.from_numpy(nbr).long(),
+                    torch.from_numpy(diag)).numpy()
+    np.testing.assert_allclose(x[:, 28], r, rtol=1e-5, atol=1e-6 * np.abs(r).max())
+    for q in range(6):
+        has = nbr[:, q] >= 0
+        np.testing.assert_array_equal(x[has, 29 + q], x[nbr[has, q], 28])
+        assert (x[~has, 29 + q] == 0).all()
+    np.testing.assert_array_equal(x[:, 35], diag.astype(np.float32))
+    solved = {**arrays, "p_prev": arrays["p"]}
+    y = build_features("beta2r", cells, solved, (nbr, diag, d))
+    assert np.abs(y[:, 28]).max() < 1e-3 * np.abs(x[:, 28]).max()
+    with pytest.raises(ValueError, match="operator"):
+        build_features("beta2r", cells, arrays)
 
 
 def test_features_read_the_right_cells(tiny):

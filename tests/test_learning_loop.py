@@ -47,7 +47,7 @@ def test_pressure_columns_are_the_pressure_like_features():
     for variant in VARIANTS:
         names = feature_names(variant)
         got = {names[c] for c in pressure_columns(variant)}
-        want = {n for n in names if n.startswith(("p_prev", "div", "d_speed2"))}
+        want = {n for n in names if n.startswith(("p_prev", "div", "d_speed2", "r_prev"))}
         assert got == want
 
 
@@ -74,13 +74,16 @@ def test_gravity_units_make_hydrostatic_pressure_a_depth_in_cells(compose_sim_cf
     assert float(np.max(g["p"])) == pytest.approx(want, abs=0.1)
 
 
-@pytest.mark.parametrize("units", ["gravity", "frame"])
+@pytest.mark.parametrize("units,features,target", [("gravity", "beta2", "p"),
+                                                    ("frame", "beta2", "p"),
+                                                    ("frame", "beta2r", "delta")])
 def test_network_in_its_units_in_the_loop_matches_training_path(compose_sim_cfg, tmp_path,
-                                                                units):
-    """A checkpoint in gravity or frame units: the loop divides its inputs and multiplies
-    its output by the scale exactly as training's samples do."""
+                                                                units, features, target):
+    """A checkpoint in gravity or frame units (and one with the residual features and
+    the delta target): the loop divides its inputs and multiplies its output by the scale
+    exactly as training's samples do."""
     torch.manual_seed(0)
-    m = PressureModule(features="beta2", units=units)
+    m = PressureModule(features=features, units=units, target=target)
     ckpt = tmp_path / "g.ckpt"
     torch.save({"hyper_parameters": dict(m.hparams), "state_dict": m.state_dict()}, ckpt)
     solver = NNSolver(checkpoint=str(ckpt), warmup_frames=2, max_residual=1e9)
@@ -92,7 +95,7 @@ def test_network_in_its_units_in_the_loop_matches_training_path(compose_sim_cfg,
     arrays, attrs = sim.frame_record()
     s = unit_scale(units, attrs["dt"], attrs["dx"], attrs["gravity"], sim.last_system.d_hat)
     assert s != 1.0
-    sample = frame_sample("beta2", arrays, attrs, units=units)
+    sample = frame_sample(features, arrays, attrs, units=units)
     np.testing.assert_allclose(sample["div"] * s, sim.last_system.d_hat, rtol=1e-6)
     batch = collate_frames([dict(sample, name="f")])
     with torch.inference_mode():
@@ -220,6 +223,61 @@ def test_cosine_schedule_and_gravity_units_train(substeps_data, tmp_path):
     lr = ck["optimizer_states"][0]["param_groups"][0]["lr"]
     assert lr < 1e-3  # annealed from model.lr
     assert ck["lr_schedulers"]  # resumable: the schedule's state is in last.ckpt
+
+
+@pytest.mark.parametrize("noise_of", ["p", "change"])
+def test_p_prev_noise_is_a_share_of_p_or_of_the_change(substeps_data, noise_of):
+    """data.p_prev_noise_of: the noise on p_prev is that share of the frame's rms p, or of
+    its rms change p - p_prev (what a delta network predicts)."""
+    from neuroflip.io.dataset import FrameReader, list_sims
+
+    every, _ = substeps_data
+    sim = next(s for s in list_sims(every) if s.split == "train")
+    arrays, attrs = FrameReader().read(sim, sim.frames[len(sim.frames) // 2])
+    clean = frame_sample("beta2", arrays, attrs)
+    noisy = frame_sample("beta2", arrays, attrs, p_prev_noise=0.1,
+                         rng=np.random.default_rng(0), noise_of=noise_of)
+    added = noisy["x"][:, 0].astype(np.float64) - clean["x"][:, 0]
+    p = clean["p"].astype(np.float64)
+    ref = p if noise_of == "p" else p - clean["x"][:, 0]
+    assert len(p) > 100
+    assert np.std(added) == pytest.approx(0.1 * np.sqrt(np.mean(ref * ref)), rel=0.2)
+    with pytest.raises(ValueError, match="p_prev_noise_of"):
+        frame_sample("beta2", arrays, attrs, p_prev_noise=0.1, noise_of="bogus")
+
+
+@pytest.mark.parametrize("target", ["delta", "local"])
+def test_delta_target_with_residual_features_trains(substeps_data, tmp_path, target):
+    """features=beta2r, model.target=delta (or local): it trains, the checkpoint keeps
+    both, and the loaded network adds p_prev back (its layers' output is the change)."""
+    every, _ = substeps_data
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        cfg = compose("train", overrides=[
+            f"data.path={every}", f"run_dir={tmp_path}", "data.num_workers=0",
+            "trainer.max_epochs=1", "+trainer.limit_train_batches=3",
+            "+trainer.limit_val_batches=2", "+trainer.limit_test_batches=2",
+            "trainer.enable_progress_bar=false", "features=beta2r", f"model.target={target}",
+            "data.p_prev_noise=0.1", "data.p_prev_noise_of=change", "model.units=frame"])
+    out = train(cfg, tmp_path)
+    assert np.isfinite(out["metrics"]["test/rel_residual"])
+    assert out["hparams"]["p_prev_noise_of"] == "change"
+    m = load_pressure_module(out["last_checkpoint"])
+    assert m.hparams.target == target and m.net.skip and m.net.local == (target == "local")
+    x = torch.randn(10, 36)
+    with torch.inference_mode():
+        if target == "delta":
+            assert m.net.feat_mean.numel() == 36
+            base = m.net.net((x - m.net.feat_mean) / m.net.feat_std).squeeze(-1) * m.net.p_scale
+            assert torch.allclose(m(x), base + x[:, 0])
+        else:
+            assert m.net.feat_mean.numel() == 21 and np.isfinite(float(m.net.p_scale))
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        bad = compose("train", overrides=[f"data.path={every}", "model.target=bogus"])
+        bad2 = compose("train", overrides=[f"data.path={every}", "model.target=local"])
+    with pytest.raises(TrainConfigError, match="model.target"):
+        train(bad, tmp_path)
+    with pytest.raises(TrainConfigError, match="beta2r"):
+        train(bad2, tmp_path)
 
 
 def test_train_sims_subset_takes_families_in_turn():

@@ -12,6 +12,7 @@ import torch
 from neuroflip.learn.data import collate_frames, frame_sample
 from neuroflip.learn.model import load_pressure_module
 from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT, NNSolver
+from neuroflip.learn.operator import frame_system
 from neuroflip.pipeline.config import build_simulation
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.simulation import RECORD_FIELDS
@@ -220,7 +221,7 @@ def test_bf16_forward_where_the_cpu_has_it(compose_sim_cfg):
         NNSolver(precision="fp8")
 
 
-@pytest.mark.parametrize("variant", ["beta", "beta1", "beta2"])
+@pytest.mark.parametrize("variant", ["beta", "beta1", "beta2", "beta2r"])
 def test_live_features_equal_the_frame_record_features(compose_sim_cfg, variant):
     """The in-the-loop features, read in one pass from the simulator's grids, are the
     training features of the frame record the same step writes, bit for bit, next to
@@ -240,17 +241,81 @@ def test_live_features_equal_the_frame_record_features(compose_sim_cfg, variant)
         sim.advance_frame()
     arrays, attrs = sim.frame_record()
     s = sim.last_system
-    want = build_features(variant, s.cells - s.lo.astype(s.cells.dtype), arrays)
+    cells = s.cells - s.lo.astype(s.cells.dtype)
+    want = build_features(variant, cells, arrays, (s.nbr, s.diag, s.d_hat))
     assert got["live"].shape == want.shape and len(want) > 100
     np.testing.assert_array_equal(got["live"], want)  # bit for bit
+    if variant == "beta2r":  # training's operator is the record's own: its float32 d_hat
+        rec = frame_system(arrays["flags"], arrays["div"], attrs["border"],
+                           arrays.get("diag"))
+        np.testing.assert_array_equal(rec[0], cells)
+        x = build_features(variant, cells, arrays, rec[1:])
+        np.testing.assert_array_equal(x[:, :28], want[:, :28])
+        scale = np.abs(want[:, 28:35]).max()
+        np.testing.assert_allclose(x[:, 28:], want[:, 28:], rtol=0, atol=1e-5 * scale)
     assert sim.last_system.live is None  # the grids are the step's own
 
 
-@pytest.mark.parametrize("activation", ["relu", "linear", "tanh"])
+def test_iterations_feed_each_pass_its_predecessor_as_p_prev(compose_sim_cfg):
+    """solver.iterations=2: the second forward pass reads the first one's pressure as
+    p_prev (in the loop, from the grids, and on a kept system, from its crops), nothing
+    else changes."""
+    from neuroflip.learn.features import build_features
+
+    one, two = NNSolver(warmup_frames=0), NNSolver(warmup_frames=0, iterations=2)
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=two,
+                           capture=RECORD_FIELDS)
+    for _ in range(3):
+        sim.advance_frame()
+    assert sim.last_result.iterations == 2
+    s = sim.last_system
+    assert s.live is None  # a kept system: the crops' path
+    p1 = one.predict(s)
+    fields = {**s.box_fields(), "p_prev": s.to_box(p1)}
+    x = build_features("beta2", s.cells - s.lo.astype(s.cells.dtype), fields)
+    with torch.inference_mode():
+        want = one.module(torch.from_numpy(x)).double().numpy()
+    tol = {"rtol": 1e-5, "atol": 1e-6 * np.abs(want).max()}
+    np.testing.assert_allclose(sim.last_result.p, want, **tol)  # the loop's (grids)
+    np.testing.assert_allclose(two.predict(s), want, **tol)  # the crops'
+    assert np.abs(want - p1).max() > 1e-3 * np.abs(p1).max()  # the second pass moved it
+    with pytest.raises(ConfigError, match="solver.iterations"):
+        NNSolver(iterations=0)
+
+
+def test_local_target_is_homogeneous_in_the_residual_and_folds():
+    """model.target=local: the change is positively homogeneous of degree 1 in the
+    residual columns (a residual 200x the training's is no extrapolation), p_prev is added
+    back, the pressure's level is not read; the folded forward gives the module's."""
+    from neuroflip.learn.inference import FoldedMLP
+    from neuroflip.learn.model import LOCAL_DIM, PressureMLP
+
+    torch.manual_seed(0)
+    mlp = PressureMLP(36, feat_mean=torch.randn(LOCAL_DIM), feat_std=torch.rand(LOCAL_DIM) + 0.5,
+                      p_scale=2.0, target="local").eval()
+    x = torch.randn(3000, 36) * 3
+    with torch.inference_mode():
+        d = mlp(x) - x[:, 0]
+        y = x.clone()
+        y[:, 28:35] *= 200.0
+        np.testing.assert_allclose((mlp(y) - y[:, 0]).numpy(), 200.0 * d.numpy(), rtol=1e-4,
+                                   atol=1e-3 * float(d.abs().max()))
+        z = x.clone()
+        z[:, [0, 1, 2, 19, 27]] += 50.0  # the pressure's level and d_hat: not read
+        np.testing.assert_allclose((mlp(z) - z[:, 0]).numpy(), d.numpy(), rtol=1e-5,
+                                   atol=1e-5)
+        want = mlp(x).double().numpy()
+    got = FoldedMLP(mlp, chunk=700)(x.numpy())
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5 * np.abs(want).max())
+    with pytest.raises(ValueError, match="beta2r"):
+        PressureMLP(28, target="local")
+
+
+@pytest.mark.parametrize("activation", ["relu", "linear", "tanh", "relu_delta"])
 def test_folded_forward_equals_the_module(activation):
     """The normalisation folded into the first layer and p_scale into the last give the
-    module's output (fp32, any block size); bf16 (fused oneDNN layers where the CPU has
-    it) stays within 2%."""
+    module's output (fp32, any block size), with model.target=delta's p_prev added back
+    too; bf16 (fused oneDNN layers where the CPU has it) stays within 2%."""
     from neuroflip.learn.inference import FoldedMLP
     from neuroflip.learn.model import PressureMLP
 
@@ -258,8 +323,10 @@ def test_folded_forward_equals_the_module(activation):
     if activation == "relu":
         mlp = load_pressure_module(str(DEFAULT_CHECKPOINT)).net
     else:
-        mlp = PressureMLP(28, activation, feat_mean=torch.randn(28),
-                          feat_std=torch.rand(28) + 0.5, p_scale=3.0).eval()
+        act, _, target = activation.partition("_")
+        mlp = PressureMLP(28, act, feat_mean=torch.randn(28), feat_std=torch.rand(28) + 0.5,
+                          p_scale=3.0, target=target or "p").eval()
+        assert mlp.skip == (target == "delta")
     x = torch.randn(5000, 28) * 2
     with torch.inference_mode():
         want = mlp(x).double().numpy()

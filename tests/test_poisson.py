@@ -91,6 +91,19 @@ def test_fixed_iteration_count():
     assert r.iterations == 12
 
 
+def test_stationary_warmup_frames_are_pcgs(compose_sim_cfg):
+    """warmup_frames: the first frames are PCG's (to 1e-5), then one warm sweep a step."""
+    from neuroflip.pipeline.config import build_simulation
+
+    solver = JacobiSolver(tol=None, max_iters=1, omega=0.6667, warm_start=True,
+                          warmup_frames=2)
+    sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
+    rows = [sim.advance_frame() for _ in range(4)]
+    assert all(r["solver_residual"] <= 1e-5 for r in rows[:2])
+    assert all(r["solver_residual"] > 1e-3 for r in rows[2:])
+    assert sim.last_result.iterations == 1
+
+
 def test_ghost_terms_follow_the_level_set():
     """diag = non-SOLID neighbours + sum over AIR ones of (1/theta - 1), theta =
     phi_c / (phi_c - phi_n) clamped at THETA_MIN; the cell condition is theta = 1."""

@@ -5,3 +5,4 @@ max_iters: 2000
 check_every: 10
 omega: 1.0           # over-relaxation (1 = plain Gauss-Seidel)
 warm_start: false
+warmup_frames: 0     # the first N frames solved by PCG (as the network's are), e.g. to compare a few sweeps per step with it

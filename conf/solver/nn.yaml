@@ -8,6 +8,7 @@ max_residual: 10.0    # a prediction with a larger relative residual (or NaN) is
 max_courant: null     # ...and so is one changing a face velocity by more than this many cells per step (null: off)
 fallback: error       # ...that stops the run (error) or is re-solved by PCG and counted (pcg)
 pcg_tol: 1.0e-5
+iterations: 1        # forward passes per step, each reading the last one's pressure as p_prev (1 = the paper)
 chunk: 32768         # cells per forward block (keeps activations in cache)
 precision: fp32      # bf16: the linear layers in bf16 where the CPU has it natively (AMX, AVX512-BF16)
 mass_fix: false      # each AIR-touching region's summed residual made zero after the forward pass:

@@ -137,9 +137,9 @@ def cached(run_dir, name, key, compute, reuse=True):
     return result, False
 
 
-def network_solver(cfg, ckpt, mass_fix):
+def network_solver(cfg, ckpt, mass_fix, extra=None):
     opts = {**solver_conf("nn"), **{k: v for k, v in OmegaConf.to_container(
-        cfg.nn, resolve=True).items() if k != "guard_bound"}}
+        cfg.nn, resolve=True).items() if k != "guard_bound"}, **(extra or {})}
     opts.update(checkpoint=ckpt, mass_fix=mass_fix)
     return solver_from_config(opts)
 
@@ -152,15 +152,22 @@ def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
 
         raise ConfigError("loop.only", list(lp.only), f"names from "
                           f"{[str(e.name) for e in lp.scenes]}")
-    nets = dict(OmegaConf.to_container(lp.networks, resolve=True) or {}) or {"shipped": None}
+    spec = dict(OmegaConf.to_container(lp.networks, resolve=True) or {}) or {"shipped": None}
+    # label: checkpoint, or label: {checkpoint: ..., solver options} (e.g. iterations: 2)
+    nets = {k: v.get("checkpoint") if isinstance(v, dict) else v for k, v in spec.items()}
+    options = {k: {o: x for o, x in v.items() if o != "checkpoint"} if isinstance(v, dict)
+               else {} for k, v in spec.items()}
     reuse = bool(lp.get("reuse", True))
     runs = []
     pcg = {}
 
-    def measure(name, ckpt, fix, e, make_solver):  # ckpt False: PCG
+    def measure(name, ckpt, fix, e, make_solver, solver=None):  # ckpt False: a classical one
         # true and shift are one mode (runs made before the surface mode keep their keys)
         kept_as = {None: False, "shift": True}.get(fix, fix)
-        key = _key(ckpt, {"entry": OmegaConf.to_container(e, resolve=True), "mass_fix": kept_as})
+        what = {"entry": OmegaConf.to_container(e, resolve=True), "mass_fix": kept_as}
+        if solver is not None:
+            what["solver"] = solver
+        key = _key(ckpt, what)
         m, kept = cached(run_dir, f"{name}__{e.name}", key,
                          lambda: run_scene(cfg, e, make_solver(), cfg.progress), reuse)
         runs.append({"network": name, "checkpoint": ckpt or None, "mass_fix": fix or False,
@@ -172,11 +179,20 @@ def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
         for e in scenes:
             pcg[str(e.name)] = measure("pcg", False, False, e,
                                        lambda: solver_from_config(solver_conf("pcg")))
+    # classical solvers beside the networks, e.g. a fixed number of warm-started Jacobi
+    # sweeps per step: what a local operator of the network's reach does in the same loop
+    solvers = OmegaConf.to_container(lp.solvers, resolve=True) if lp.get("solvers") else {}
+    for label, opts in solvers.items():
+        full = {**solver_conf(opts["name"]), **opts}
+        for e in scenes:
+            measure(label, False, False, e, lambda o=full: solver_from_config(o), full)
     for label, ckpt in nets.items():
         for fix in map(mass_fix_mode, lp.mass_fix):  # None, surface or shift
             name = label + {None: "", "shift": "+mass_fix", "surface": "+mass_fix_surface"}[fix]
             for e in scenes:
-                measure(name, ckpt, fix, e, lambda c=ckpt, f=fix: network_solver(cfg, c, f))
+                measure(name, ckpt, fix, e,
+                        lambda c=ckpt, f=fix, o=options[label]: network_solver(cfg, c, f, o),
+                        options[label] or None)
     common = {}
     if lp.get("test_data"):  # every network on the same test frames
         n = int(lp.get("test_frames", 120))

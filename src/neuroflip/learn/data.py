@@ -14,6 +14,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from neuroflip.io.dataset import DatasetError, FrameReader, list_sims
 from neuroflip.learn.features import NEEDS, VARIANTS, build_features, check_variant
+from neuroflip.learn.model import local_inputs
 from neuroflip.learn.operator import frame_system
 from neuroflip.learn.units import DEFAULT_GRAVITY, UNITS, to_units, unit_scale
 
@@ -25,22 +26,31 @@ def frame_scale(units, attrs, d_hat=None):
                       d_hat)
 
 
-def frame_sample(variant, arrays, attrs, units="p_hat", p_prev_noise=0.0, rng=None):
+NOISE_OF = ("p", "change")
+
+
+def frame_sample(variant, arrays, attrs, units="p_hat", p_prev_noise=0.0, rng=None,
+                 noise_of="p"):
     """Features, target and operator of one frame record (numpy arrays), in the
     network's ``units``. ``p_prev_noise`` > 0 adds Gaussian noise of that share of the
-    frame's rms target to p_prev at FLUID cells before the features are built (training
-    only: the loop's p_prev is the network's own, not PCG's)."""
+    frame's rms target (``noise_of="p"``) or of its rms change p - p_prev (``"change"``:
+    the scale of what a delta network predicts, and so of its errors) to p_prev at FLUID
+    cells before the features are built (training only: the loop's p_prev is the
+    network's own, not PCG's)."""
     cells, nbr, diag, d_hat = frame_system(arrays["flags"], arrays["div"], attrs["border"],
                                            arrays.get("diag"))
     p = arrays["p"][cells[:, 0], cells[:, 1], cells[:, 2]]
     if p_prev_noise > 0 and len(p):
         rng = np.random.default_rng() if rng is None else rng
         pp = np.array(arrays["p_prev"], dtype=np.float32)
-        rms = float(np.sqrt(np.mean(p * p)))
+        if noise_of not in NOISE_OF:
+            raise ValueError(f"data.p_prev_noise_of={noise_of!r}: one of {list(NOISE_OF)}")
+        ref = p if noise_of == "p" else p - pp[cells[:, 0], cells[:, 1], cells[:, 2]]
+        rms = float(np.sqrt(np.mean(ref * ref)))
         noise = rng.standard_normal(len(p)) * (p_prev_noise * rms)
         pp[cells[:, 0], cells[:, 1], cells[:, 2]] += noise.astype(np.float32)
         arrays = {**arrays, "p_prev": pp}
-    x = build_features(variant, cells, arrays)
+    x = build_features(variant, cells, arrays, (nbr, diag, d_hat))
     s = frame_scale(units, attrs, d_hat)
     to_units(x, variant, s)
     return {"x": x, "p": (p / s).astype(np.float32), "div": (d_hat / s).astype(np.float32),
@@ -50,11 +60,14 @@ def frame_sample(variant, arrays, attrs, units="p_hat", p_prev_noise=0.0, rng=No
 class FrameDataset(Dataset):
     """Frames of the given simulations; item = one frame's sample dict."""
 
-    def __init__(self, sims, variant, units="p_hat", p_prev_noise=0.0):
+    def __init__(self, sims, variant, units="p_hat", p_prev_noise=0.0, noise_of="p"):
         check_variant(variant)
         if units not in UNITS:
             raise ValueError(f"units={units!r}: one of {list(UNITS)}")
+        if noise_of not in NOISE_OF:
+            raise ValueError(f"data.p_prev_noise_of={noise_of!r}: one of {list(NOISE_OF)}")
         self.variant, self.units, self.p_prev_noise = variant, units, float(p_prev_noise)
+        self.noise_of = noise_of
         self.sims = list(sims)
         self.items = [(s, f) for s in self.sims for f in s.frames]
         self.fields = tuple(dict.fromkeys(NEEDS[variant] + ("p", "diag")))
@@ -69,7 +82,8 @@ class FrameDataset(Dataset):
         rng = None
         if self.p_prev_noise > 0:  # torch's stream: seeded per worker and epoch (Lightning)
             rng = np.random.default_rng(int(torch.randint(0, 2 ** 62, ()).item()))
-        out = frame_sample(self.variant, arrays, attrs, self.units, self.p_prev_noise, rng)
+        out = frame_sample(self.variant, arrays, attrs, self.units, self.p_prev_noise, rng,
+                           self.noise_of)
         out["name"] = f"{sim.name}/{fr}"
         return out
 
@@ -94,18 +108,28 @@ def collate_frames(samples):
     }
 
 
-def feature_statistics(dataset, max_frames=200):
+def feature_statistics(dataset, max_frames=200, target="p"):
     """Per-feature mean and std (and the target's std) over up to max_frames training
-    frames spread evenly through the split."""
+    frames spread evenly through the split; ``target="delta"``: the std of what the
+    layers predict, the change p - p_prev; ``"local"``: the statistics of its inputs
+    (learn/model.py:local_inputs) and rms(change) / rms(local scale) (a ratio of sums:
+    the change over the scale of one cell is unbounded where its residual is ~0)."""
     n = len(dataset)
     idx = np.unique(np.linspace(0, n - 1, min(n, max_frames)).astype(int)) if n else []
     s1 = s2 = None
     cnt = 0
     p2 = 0.0
+    w2 = 0.0  # target=local: the squared local scales
     for i in idx:
         item = dataset[i]
         x = item["x"].astype(np.float64)
         p = item["p"].astype(np.float64)
+        if target in ("delta", "local"):
+            p = p - x[:, 0]
+        if target == "local":
+            inp, scale = local_inputs(torch.from_numpy(item["x"]))
+            x = inp.double().numpy()
+            w2 += float((scale.double() ** 2).sum())
         if not (np.isfinite(x).all() and np.isfinite(p).all()):
             raise FloatingPointError(f"non-finite features or target in training frame "
                                      f"{item['name']}")
@@ -118,8 +142,8 @@ def feature_statistics(dataset, max_frames=200):
     mean = s1 / cnt
     std = np.sqrt(np.maximum(s2 / cnt - mean * mean, 0.0))
     std[std < 1e-8] = 1.0  # constant features (e.g. no SOLID neighbour anywhere) pass through
-    return (mean.astype(np.float32), std.astype(np.float32),
-            float(np.sqrt(p2 / cnt)) or 1.0)
+    p_scale = np.sqrt(p2 / w2) if target == "local" and w2 > 0 else np.sqrt(p2 / cnt)
+    return mean.astype(np.float32), std.astype(np.float32), float(p_scale) or 1.0
 
 
 def subset_train_sims(sims, n):
@@ -150,8 +174,10 @@ def _single_threaded_worker(_):
 
 class FrameDataModule(L.LightningDataModule):
     def __init__(self, path, variant, batch_frames=1, num_workers=0, stats_frames=200,
-                 shuffle=True, units="p_hat", p_prev_noise=0.0, train_sims=None):
+                 shuffle=True, units="p_hat", p_prev_noise=0.0, train_sims=None, target="p",
+                 noise_of="p"):
         super().__init__()
+        self.target, self.noise_of = target, noise_of
         self.train_sims = None if train_sims is None else int(train_sims)
         check_variant(variant)
         self.path, self.variant = path, variant
@@ -172,13 +198,14 @@ class FrameDataModule(L.LightningDataModule):
             sims = subset_train_sims(sims, self.train_sims)
         # noise on the training split only: validation and test see PCG's p_prev
         self.splits = {k: FrameDataset([s for s in sims if s.split == k], self.variant,
-                                       self.units, self.p_prev_noise if k == "train" else 0.0)
+                                       self.units, self.p_prev_noise if k == "train" else 0.0,
+                                       self.noise_of)
                        for k in ("train", "val", "test")}
         if not len(self.splits["train"]):
             raise DatasetError(f"{self.path}: no training frames (splits are "
                                f"{sorted({s.split for s in sims})})")
         plain = FrameDataset(self.splits["train"].sims, self.variant, self.units)
-        self.stats = feature_statistics(plain, self.stats_frames)
+        self.stats = feature_statistics(plain, self.stats_frames, self.target)
 
     def _check_fields(self, sim):
         need = set(NEEDS[self.variant]) | {"p"}

@@ -8,6 +8,13 @@ grid (the active box) with p_prev, div (d_hat), phi (phi_hat), u_star and u_prev
 - beta (19):   p_prev_0, and per neighbour i: p_prev_i, div_i, O_i (1 = SOLID)
 - beta1 (30):  beta, div_0, phi_0..phi_6, u_star_0 (3 components)
 - beta2 (28):  beta, div_0, phi_0..phi_6, |u_star_0|^2 - |u_prev_0|^2
+- beta2r (36): beta2, then the residual of p_prev on this step's system at the cell and
+  its six neighbours (r = d_hat - L p_prev; 0 where the neighbour is not FLUID) and the
+  cell's diagonal (its coupling, ghost-fluid terms included). Not the paper's: the
+  residual is what an iterative solver's step reads, and beta2's inputs give it only at
+  the cell and only through the ghost terms the network would have to learn from phi;
+  with ``model.target=delta`` the network then predicts the change of p_prev that removes
+  it (see learn/model.py).
 
 Neighbours are ordered i-1, i+1, j-1, j+1, k-1, k+1. Beyond the crop counts as
 SOLID (O = 1, p_prev = div = 0, phi repeated from the edge), as DESIGN.md says
@@ -28,11 +35,15 @@ from numba import njit, prange
 
 from neuroflip.sim.grid import SOLID
 
-VARIANTS = {"beta": 19, "beta1": 30, "beta2": 28}
+VARIANTS = {"beta": 19, "beta1": 30, "beta2": 28, "beta2r": 36}
 # raw fields each variant reads from a frame record
 NEEDS = {"beta": ("flags", "p_prev", "div"),
          "beta1": ("flags", "p_prev", "div", "phi", "u_star"),
          "beta2": ("flags", "p_prev", "div", "phi", "u_star", "u_prev")}
+NEEDS["beta2r"] = NEEDS["beta2"]
+# variants that read the step's operator too (its residual columns start at RESIDUAL_COL)
+RESIDUAL = frozenset({"beta2r"})
+RESIDUAL_COL = 28
 
 
 def feature_names(variant):
@@ -44,7 +55,10 @@ def feature_names(variant):
     names += ["div_0"] + [f"phi_{i}" for i in range(7)]
     if variant == "beta1":
         return names + ["u_star_x", "u_star_y", "u_star_z"]
-    return names + ["d_speed2"]
+    names.append("d_speed2")
+    if variant in RESIDUAL:
+        names += [f"r_prev_{i}" for i in range(7)] + ["diag_0"]
+    return names
 
 
 def check_variant(variant):
@@ -92,7 +106,38 @@ def _features(code, cells, flags, p_prev, div, phi, u_star, u_prev, out):
             out[c, 27] = s2 - p2
 
 
-_CODES = {"beta": 0, "beta1": 1, "beta2": 2}
+_CODES = {"beta": 0, "beta1": 1, "beta2": 2, "beta2r": 2}
+
+
+@njit(cache=True)
+def _residual_columns(pp, nbr, diag, d_hat, col, r, out):
+    """out[:, col:col+8] = the residual r = d_hat - L pp at each cell and its six
+    neighbours (0 where not FLUID), and diag; pp, d_hat, diag per FLUID cell, r scratch."""
+    n = pp.shape[0]
+    for c in range(n):
+        s = -diag[c] * pp[c]
+        for d in range(6):
+            m = nbr[c, d]
+            if m >= 0:
+                s += pp[m]
+        r[c] = d_hat[c] - s
+    for c in range(n):
+        out[c, col] = r[c]
+        for d in range(6):
+            m = nbr[c, d]
+            out[c, col + 1 + d] = r[m] if m >= 0 else 0.0
+        out[c, col + 7] = diag[c]
+
+
+def residual_columns(out, p_prev, nbr, diag, d_hat):
+    """Fill beta2r's residual columns of ``out`` (n, 36) in place: p_prev, diag, d_hat per
+    FLUID cell in the order of ``nbr``'s rows. p_prev is read as float32 (as a frame record
+    stores it) and the residual formed in float64, in training and in the loop alike."""
+    pp = np.asarray(p_prev, dtype=np.float32).astype(np.float64)
+    r = np.empty(len(pp))
+    _residual_columns(pp, np.ascontiguousarray(nbr), np.ascontiguousarray(diag, np.float64),
+                      np.ascontiguousarray(d_hat, np.float64), RESIDUAL_COL, r, out)
+    return out
 _EMPTY3 = np.zeros((1, 1, 1), np.float32)
 _EMPTY4 = np.zeros((3, 1, 1, 1), np.float32)
 
@@ -101,10 +146,13 @@ def _f32(a, empty):
     return empty if a is None else np.ascontiguousarray(a, dtype=np.float32)
 
 
-def build_features(variant, cells, fields):
+def build_features(variant, cells, fields, operator=None):
     """float32 (n, dim) features of the cells (n, 3) (crop coordinates) from crop fields
-    (``flags``, ``p_prev``, ``div``, and ``phi``, ``u_star``, ``u_prev`` as the variant needs)."""
+    (``flags``, ``p_prev``, ``div``, and ``phi``, ``u_star``, ``u_prev`` as the variant needs);
+    ``operator`` = (nbr, diag, d_hat) of the cells' system, for the residual variants."""
     check_variant(variant)
+    if variant in RESIDUAL and operator is None:
+        raise ValueError(f"features={variant!r} needs the step's operator (nbr, diag, d_hat)")
     code = _CODES[variant]
     out = np.empty((len(cells), VARIANTS[variant]), np.float32)
     _features(code, np.ascontiguousarray(cells, dtype=np.int64),
@@ -113,6 +161,10 @@ def build_features(variant, cells, fields):
               _f32(fields.get("phi") if code else None, _EMPTY3),
               _f32(fields.get("u_star") if code else None, _EMPTY4),
               _f32(fields.get("u_prev") if code == 2 else None, _EMPTY4), out)
+    if variant in RESIDUAL:
+        c = np.asarray(cells)
+        pp = np.asarray(fields["p_prev"])[c[:, 0], c[:, 1], c[:, 2]] if len(c) else np.zeros(0)
+        residual_columns(out, pp, *operator)
     return out
 
 
@@ -177,4 +229,7 @@ def build_features_live(variant, system, out=None):
     _features_live(_CODES[variant], system.cells, system.nbr, system.lo, system.hi,
                    system.d_hat, g["flags"], g["p_prev"], g["phi"], u, v, w, uo, vo, wo,
                    float(system.dt / system.dx), out)
+    if variant in RESIDUAL:
+        residual_columns(out, system.from_grid(g["p_prev"]), system.nbr, system.diag,
+                         system.d_hat)
     return out

@@ -69,6 +69,10 @@ class FoldedMLP:
             W = W.to(device, dtype)
             self.layers.append((W.contiguous(), W.t().contiguous(), b.to(device, dtype), fn))
         self._out = torch.empty(0)
+        # model.target=delta: the change of p_prev (feature column 0) is predicted; local:
+        # that change over the residual's local scale, from local_inputs (learn/model.py)
+        self.skip = bool(getattr(mlp, "skip", False))
+        self.local = bool(getattr(mlp, "local", False))
 
     def _layer(self, h, W, Wt, b, act):
         if self.fused and act is torch.relu_:
@@ -86,6 +90,12 @@ class FoldedMLP:
             self._out = torch.empty(int(n * 1.25) + 1, dtype=torch.float32)
         out = self._out[:n]
         xt = torch.from_numpy(x)
+        scale = None
+        if self.local:
+            from neuroflip.learn.model import local_inputs
+
+            with torch.inference_mode():
+                xt, scale = local_inputs(xt)
         with torch.inference_mode():
             for i in range(0, n, self.chunk):
                 m = min(self.chunk, n - i)
@@ -93,7 +103,12 @@ class FoldedMLP:
                 for W, Wt, b, act in self.layers:
                     h = self._layer(h, W, Wt, b, act)
                 out[i:i + m] = h[:m].reshape(-1).float().to("cpu")
-        return out.numpy().astype(np.float64)
+        p = out.numpy().astype(np.float64)
+        if scale is not None:
+            p *= scale.numpy()
+        if self.skip:
+            p += x[:, 0]
+        return p
 
     def _block(self, x):
         """One block in the network's dtype, its rows padded up to a multiple of PAD:

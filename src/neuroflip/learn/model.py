@@ -16,16 +16,58 @@ ACTIVATIONS = {"relu": nn.ReLU, "linear": nn.Identity, "tanh": nn.Tanh, "gelu": 
                "silu": nn.SiLU, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU}
 
 
+TARGETS = ("p", "delta", "local")
+# target=local reads beta2r's residual columns, scaled per cell, and its geometry: the
+# SOLID flags O_1..O_6, phi_0..phi_6 and the diagonal (learn/features.py's order)
+LOCAL_R = slice(28, 35)
+LOCAL_GEOMETRY = [3, 6, 9, 12, 15, 18, 20, 21, 22, 23, 24, 25, 26, 35]
+LOCAL_DIM = 7 + len(LOCAL_GEOMETRY)
+LOCAL_FLOOR = 1e-12
+
+
+def local_inputs(x):
+    """(inputs, scale) of ``target=local`` from beta2r features (float32 tensor, network
+    units): the residual at the cell and its six neighbours divided by its rms over those
+    seven cells (the scale), then the geometry columns."""
+    r = x[:, LOCAL_R]
+    scale = r.pow(2).mean(dim=1).sqrt() + LOCAL_FLOOR
+    return torch.cat([r / scale[:, None], x[:, LOCAL_GEOMETRY]], dim=1), scale
+
+
 class PressureMLP(nn.Module):
     """input = feature dim, ``layers`` hidden layers of ``width_mult`` x input, 1 output.
 
     Carries its own normalisation (feature mean/std from the training split, target
-    scale), so a checkpoint is all the in-the-loop solver needs. Output: p_hat.
+    scale), so a checkpoint is all the in-the-loop solver needs. Output: p_hat (in the
+    network's units).
+
+    ``target="delta"``: the layers predict the change of p_prev, which is added back
+    (feature column 0, p_prev at the cell, in the same units): the output is still the
+    pressure, so the losses and the loop are unchanged, but the error now scales with
+    the change of the step rather than with the pressure itself. A liquid at rest keeps
+    the p_prev that solves its system (the paper's p_hat of a deep tank is large, its
+    d_hat small: a relative error of the pressure there is a large residual).
+
+    ``target="local"`` (beta2r only): the change is the local residual's scale times what
+    the layers make of the residual's shape (divided by that scale) and the geometry, and
+    p_prev added back: positively homogeneous in the residual, like a step of an
+    iterative solver, so a cell whose residual is 200x the training's (measured: the
+    first network step of ball_hits_surface) is not an extrapolation; the layers never
+    see the pressure's level (p_prev, d_hat), only the residual's pattern.
     """
 
     def __init__(self, dim, activation="relu", layers=4, width_mult=2, feat_mean=None,
-                 feat_std=None, p_scale=1.0):
+                 feat_std=None, p_scale=1.0, target="p"):
         super().__init__()
+        if target not in TARGETS:
+            raise ValueError(f"model.target={target!r}: one of {list(TARGETS)}")
+        self.skip = target in ("delta", "local")
+        self.local = target == "local"
+        if self.local:
+            if dim != VARIANTS["beta2r"]:
+                raise ValueError(f"model.target=local reads beta2r's residual columns: "
+                                 f"features=beta2r (dim {VARIANTS['beta2r']}), not dim {dim}")
+            dim = LOCAL_DIM
         if activation not in ACTIVATIONS:
             raise ValueError(f"model.activation={activation!r}: one of {sorted(ACTIVATIONS)}")
         width = int(width_mult * dim)
@@ -42,7 +84,12 @@ class PressureMLP(nn.Module):
         self.register_buffer("p_scale", torch.tensor(float(p_scale)))
 
     def forward(self, x):
-        return self.net((x - self.feat_mean) / self.feat_std).squeeze(-1) * self.p_scale
+        if self.local:
+            inp, scale = local_inputs(x)
+            out = self.net((inp - self.feat_mean) / self.feat_std).squeeze(-1) * self.p_scale
+            return out * scale + x[:, 0]
+        out = self.net((x - self.feat_mean) / self.feat_std).squeeze(-1) * self.p_scale
+        return out + x[:, 0] if self.skip else out
 
 
 def n_parameters(module):
@@ -96,7 +143,7 @@ class PressureModule(L.LightningModule):
     def __init__(self, features="beta2", activation="relu", layers=4, width_mult=2, w=1.0,
                  lr=1e-3, weight_decay=0.0, feat_mean=None, feat_std=None, p_scale=1.0,
                  units="p_hat", lr_schedule="constant", lr_min_ratio=0.01, loss_norm="none",
-                 w_v=0.0):
+                 w_v=0.0, target="p"):
         super().__init__()
         if not float(w_v) >= 0:
             raise ValueError(f"loss.w_v={w_v!r}: a number >= 0")
@@ -109,7 +156,7 @@ class PressureModule(L.LightningModule):
             raise ValueError(f"model.lr_schedule={lr_schedule!r}: one of {list(LR_SCHEDULES)}")
         self.save_hyperparameters(ignore=["feat_mean", "feat_std", "p_scale"])
         self.net = PressureMLP(VARIANTS[features], activation, layers, width_mult, feat_mean,
-                               feat_std, p_scale)
+                               feat_std, p_scale, target)
 
     def forward(self, x):
         return self.net(x)
@@ -172,7 +219,7 @@ def load_pressure_module(path, map_location="cpu") -> PressureModule:
         hp = ckpt["hyper_parameters"]
         m = PressureModule(**{k: v for k, v in hp.items() if k in (
             "features", "activation", "layers", "width_mult", "w", "lr", "weight_decay",
-            "units", "lr_schedule", "lr_min_ratio", "loss_norm", "w_v")})
+            "units", "lr_schedule", "lr_min_ratio", "loss_norm", "w_v", "target")})
         m.load_state_dict(ckpt["state_dict"])
     except Exception as e:  # torch raises many types for a damaged file
         raise ValueError(f"checkpoint {path}: unreadable ({type(e).__name__}: {e})") from None
@@ -180,5 +227,5 @@ def load_pressure_module(path, map_location="cpu") -> PressureModule:
     return m
 
 
-__all__ = ["PressureMLP", "PressureModule", "n_parameters", "frame_losses", "LOSS_NORMS",
-           "load_pressure_module", "ACTIVATIONS"]
+__all__ = ["PressureMLP", "TARGETS", "local_inputs", "PressureModule", "n_parameters",
+           "frame_losses", "LOSS_NORMS", "load_pressure_module", "ACTIVATIONS"]

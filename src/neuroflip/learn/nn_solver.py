@@ -61,7 +61,7 @@ class NNSolver(PressureSolver):
     def __init__(self, checkpoint=None, warmup_frames=8, device="cpu", threads=None,
                  max_residual=10.0, fallback="error", pcg_tol=1e-5, features=None,
                  warm_start=False, chunk=32768, precision="fp32", mass_fix=False,
-                 max_courant=None):
+                 max_courant=None, iterations=1):
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError("solver.device", device, "cpu (no CUDA device is visible)")
@@ -89,6 +89,14 @@ class NNSolver(PressureSolver):
         # a failure like a residual beyond max_residual (the residual alone misses a few
         # faces' blow-up: the CFL stage stopped runs after steps with residual < 2)
         self.max_courant = None if max_courant is None else float(max_courant)
+        # the network applied this many times per step, each pass reading the previous
+        # pass's pressure as p_prev (a learned smoother's sweeps; 1 = the paper)
+        try:
+            self.iterations = int(iterations)
+        except (TypeError, ValueError):
+            self.iterations = 0
+        if self.iterations < 1:
+            raise ConfigError("solver.iterations", iterations, "an integer >= 1")
         if precision not in PRECISIONS:
             raise ConfigError("solver.precision", precision, f"one of {list(PRECISIONS)}")
         # bf16: the folded linear layers and their input in bf16 (output read as fp32);
@@ -115,38 +123,53 @@ class NNSolver(PressureSolver):
         self.name = f"nn:{path.stem}" if checkpoint else "nn"
         self.last_timing = {}
 
-    def features(self, system) -> np.ndarray:
+    def features(self, system, p_prev=None) -> np.ndarray:
         """float32 (n, dim) features of the system's FLUID cells: from the simulator's
-        grids in one pass where the system carries them, else from its crops."""
+        grids in one pass where the system carries them, else from its crops; ``p_prev``
+        (per FLUID cell) in place of the step's previous pressure where given."""
         if system.live is not None:
             if self._x is None or self._x.shape[0] < system.n:  # room to grow by a quarter
                 self._x = np.empty((int(system.n * 1.25) + 1, VARIANTS[self.variant]),
                                    np.float32)
-            return build_features_live(self.variant, system, self._x)
+            if p_prev is None:
+                return build_features_live(self.variant, system, self._x)
+            live = system.live
+            system.live = {**live, "p_prev": system.to_grid(p_prev)}
+            try:
+                return build_features_live(self.variant, system, self._x)
+            finally:
+                system.live = live
         fields = system.box_fields()  # the same fields a frame record stores
+        if p_prev is not None:
+            fields = {**fields, "p_prev": system.to_box(p_prev)}
         missing = [f for f in NEEDS[self.variant] if fields.get(f) is None]
         if missing:
             raise RuntimeError(f"the system carries neither the simulator's grids nor "
                                f"{missing}: build it with capture={sorted(self.CROPS)}")
         cells = system.cells - system.lo.astype(system.cells.dtype)
-        return build_features(self.variant, cells, fields)
+        return build_features(self.variant, cells, fields,
+                              (system.nbr, system.diag, system.d_hat))
 
     def predict(self, system) -> np.ndarray:
         """p_hat per FLUID cell from one forward pass (and, with ``mass_fix``, each
         AIR-touching region's net surface flux made an exact solve's)."""
         t0 = time.perf_counter()
-        x = self.features(system)
         try:
             scale = unit_scale(self.units, system.dt, system.dx, system.gravity,
                                system.d_hat if self.units == "frame" else None)
         except ValueError as e:
             raise SimulationError(system.frame + 1, "pressure solve (nn)", system.gravity,
                                   str(e)) from None
-        to_units(x, self.variant, scale)
-        t1 = time.perf_counter()
-        p = self.forward(x) if len(x) else np.zeros(0)
-        if scale != 1.0:
-            p *= scale
+        p = None
+        t_feat = 0.0
+        for _ in range(self.iterations):
+            ta = time.perf_counter()
+            x = to_units(self.features(system, p), self.variant, scale)
+            t_feat += time.perf_counter() - ta
+            p = self.forward(x) if len(x) else np.zeros(0)
+            if scale != 1.0:
+                p *= scale
+        t1 = t0 + t_feat
         if self.mass_fix and len(p):
             system.conserve_volume(p, self.mass_fix)
         t2 = time.perf_counter()
@@ -165,11 +188,11 @@ class NNSolver(PressureSolver):
             change = system.max_face_change(p)
             ok = change <= self.max_courant
         if ok:
-            return p, 1, res, True
+            return p, self.iterations, res, True
         if self.fallback == "correct":
             self.corrections += 1
             q, it, r, ok = self.corrector._solve(system, p if np.isfinite(res) else None)
-            return q, 1 + it, r, ok
+            return q, self.iterations + it, r, ok
         if self.fallback == "pcg":
             self.fallbacks += 1
             q, it, r, ok = self.pcg._solve(system, x0)

@@ -36,10 +36,12 @@ DEFAULT_GRAVITY = 9.81  # every dataset before frames carried their own ``gravit
 def pressure_columns(variant) -> np.ndarray:
     """Feature columns that scale like p_hat (see learn/features.py for the order)."""
     cols = [0] + [1 + 3 * d for d in range(6)] + [2 + 3 * d for d in range(6)]
-    if variant in ("beta1", "beta2"):
+    if variant in ("beta1", "beta2", "beta2r"):
         cols.append(19)  # div_0
-    if variant == "beta2":
+    if variant in ("beta2", "beta2r"):
         cols.append(27)  # d_speed2
+    if variant == "beta2r":
+        cols += list(range(28, 35))  # the residual of p_prev at the cell and its neighbours
     return np.array(sorted(cols), np.int64)
 
 

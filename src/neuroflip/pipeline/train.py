@@ -12,12 +12,13 @@ import lightning as L
 import torch
 from omegaconf import DictConfig
 
-from neuroflip.learn.data import FrameDataModule
+from neuroflip.learn.data import NOISE_OF, FrameDataModule
 from neuroflip.learn.features import VARIANTS
 from neuroflip.learn.model import (
     ACTIVATIONS,
     LOSS_NORMS,
     LR_SCHEDULES,
+    TARGETS,
     PressureModule,
     n_parameters,
 )
@@ -69,6 +70,12 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     schedule = cfg.model.get("lr_schedule", "constant")
     if schedule not in LR_SCHEDULES:
         raise TrainConfigError(f"model.lr_schedule={schedule!r}: one of {list(LR_SCHEDULES)}")
+    target = cfg.model.get("target", "p")
+    if target not in TARGETS:
+        raise TrainConfigError(f"model.target={target!r}: one of {list(TARGETS)}")
+    if target == "local" and variant != "beta2r":
+        raise TrainConfigError(f"model.target=local reads beta2r's residual columns: "
+                               f"features=beta2r, not {variant}")
     loss_norm = cfg.loss.get("normalize", "none")
     if loss_norm not in LOSS_NORMS:
         raise TrainConfigError(f"loss.normalize={loss_norm!r}: one of {list(LOSS_NORMS)}")
@@ -78,12 +85,15 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     noise = float(cfg.data.get("p_prev_noise", 0.0))
     if not noise >= 0:
         raise TrainConfigError(f"data.p_prev_noise={noise}: a number >= 0")
+    noise_of = cfg.data.get("p_prev_noise_of", "p")
+    if noise_of not in NOISE_OF:
+        raise TrainConfigError(f"data.p_prev_noise_of={noise_of!r}: one of {list(NOISE_OF)}")
     train_sims = cfg.data.get("train_sims")
     if train_sims is not None and not (isinstance(train_sims, int) and train_sims >= 1):
         raise TrainConfigError(f"data.train_sims={train_sims!r}: null or an integer >= 1")
     dm = FrameDataModule(cfg.data.path, variant, cfg.data.batch_frames, cfg.data.num_workers,
                          cfg.data.stats_frames, units=units, p_prev_noise=noise,
-                         train_sims=train_sims)
+                         train_sims=train_sims, target=target, noise_of=noise_of)
     dm.setup()
     mean, std, p_scale = dm.stats
     module = PressureModule(features=variant, activation=cfg.model.activation,
@@ -93,7 +103,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                             feat_mean=mean, feat_std=std, p_scale=p_scale, units=units,
                             lr_schedule=schedule,
                             lr_min_ratio=float(cfg.model.get("lr_min_ratio", 0.01)),
-                            loss_norm=loss_norm, w_v=w_v)
+                            loss_norm=loss_norm, w_v=w_v, target=target)
     log.info("features=%s (dim %d), activation=%s, w=%g: %d parameters; %d/%d/%d frames, "
              "%d training simulations, %d training samples", variant, VARIANTS[variant],
              cfg.model.activation, cfg.loss.w, n_parameters(module.net),
@@ -118,7 +128,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     hp = {"features": variant, "w": float(cfg.loss.w), "activation": cfg.model.activation,
           "layers": int(cfg.model.layers), "lr": float(cfg.model.lr), "seed": int(cfg.seed),
           "units": units, "lr_schedule": schedule, "p_prev_noise": noise,
-          "loss_norm": loss_norm, "w_v": w_v,
+          "p_prev_noise_of": noise_of,
+          "loss_norm": loss_norm, "w_v": w_v, "target": target,
           "parameters": n_parameters(module.net), "train_sims": len(dm.splits["train"].sims),
           "train_samples": dm.train_samples}
     final = {f"hp/{k.replace('/', '_')}": metrics[k] for k in

@@ -243,15 +243,23 @@ def _gs_colour(p, cells_of_colour, nbr, diag, d, omega):
 
 
 class _Stationary(PressureSolver):
-    def __init__(self, tol=1e-4, max_iters=2000, check_every=10, omega=1.0, warm_start=False):
+    """``warmup_frames`` > 0: the first frames are PCG's (to 1e-5), as the network's are in
+    the loop, so that a few warm-started sweeps per step can be compared with it there."""
+
+    def __init__(self, tol=1e-4, max_iters=2000, check_every=10, omega=1.0, warm_start=False,
+                 warmup_frames=0):
         if tol is None and max_iters is None:
             raise ConfigError("solver.max_iters", max_iters, "give tol, max_iters or both")
         self.tol = None if tol is None else float(tol)
         self.max_iters = 2000 if max_iters is None else int(max_iters)
         self.check_every, self.omega = max(1, int(check_every)), float(omega)
         self.warm_start = bool(warm_start)
+        self.warmup_frames = int(warmup_frames)
+        self._warmup = PCGSolver() if self.warmup_frames > 0 else None
 
     def _solve(self, system, x0):
+        if self._warmup is not None and system.frame < self.warmup_frames:
+            return self._warmup._solve(system, x0)
         p = np.zeros(system.n) if x0 is None else np.array(x0, dtype=np.float64)
         state = self._prepare(system, p)
         if norm2(system.d_hat) == 0.0:
