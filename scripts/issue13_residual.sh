@@ -16,6 +16,7 @@
 #           and their output times that rms is the change (positively homogeneous in the
 #           residual; resid's first step on ball_hits_surface met residuals 200x the
 #           training's at a few cells and failed), 21 inputs, width 56 (width_mult=2.6667)
+#   local_s1: local with seed=1 (how much of the row is the seed)
 #   it2:    resid and local applied twice a step (solver.iterations=2: the second pass reads the
 #           first one's pressure as p_prev), in the table only
 #   jacobi: no network: 1 and 4 warm-started Jacobi sweeps per step after the same 8 PCG
@@ -28,7 +29,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin
 OUT=${OUT:-outputs/i13d}
-STAGES=${STAGES:-"data resid local base delta it2 jacobi table"}
+STAGES=${STAGES:-"data resid local local_s1 base delta it2 jacobi table"}
 has() { [[ " $STAGES " == *" $1 "* ]]; }
 SOLVERS="{}"
 if has jacobi; then
@@ -54,13 +55,14 @@ train() {  # name, then overrides (the later of two equal keys wins)
 }
 DELTA="model.target=delta data.p_prev_noise_of=change"
 has resid && train resid $DELTA features=beta2r model.width_mult=1.5556
-has local && train local model.target=local data.p_prev_noise_of=change features=beta2r \
-  model.width_mult=2.6667
+LOCAL="model.target=local data.p_prev_noise_of=change features=beta2r model.width_mult=2.6667"
+has local && train local $LOCAL
+has local_s1 && train local_s1 $LOCAL seed=1
 has base && train base
 has delta && train delta $DELTA
 if has table; then
   nets=""
-  for n in base delta resid local; do
+  for n in base delta resid local local_s1; do
     [ -f "$OUT/$n/metrics.json" ] && nets="$nets, $n: $(best $OUT/$n)"
   done
   for n in resid local; do  # two passes a step
