@@ -151,8 +151,9 @@ class NNSolver(PressureSolver):
                               (system.nbr, system.diag, system.d_hat))
 
     def predict(self, system) -> np.ndarray:
-        """p_hat per FLUID cell from one forward pass (and, with ``mass_fix``, each
-        AIR-touching region's net surface flux made an exact solve's)."""
+        """p_hat per FLUID cell from ``iterations`` forward passes (one, the paper's, by
+        default; each later pass reads the last one's pressure as p_prev) and, with
+        ``mass_fix``, each AIR-touching region's net surface flux made an exact solve's."""
         t0 = time.perf_counter()
         try:
             scale = unit_scale(self.units, system.dt, system.dx, system.gravity,
