@@ -17,7 +17,7 @@ import numpy as np
 from hydra import compose, initialize_config_dir
 
 from neuroflip.learn.features import feature_names
-from neuroflip.learn.model import local_inputs
+from neuroflip.learn.model import LOCAL_GEOMETRY, local_inputs
 from neuroflip.learn.units import to_units, unit_scale
 from neuroflip.pipeline.config import CONF_DIR, build_simulation, solver_conf, solver_from_config
 
@@ -51,8 +51,7 @@ def main(ckpt, scene, resolution, frames):
         import torch
 
         x = local_inputs(torch.from_numpy(x))[0].numpy()
-        names = [f"r_prev_{i}/rms" for i in range(7)] + [
-            names[i] for i in (3, 6, 9, 12, 15, 18, 20, 21, 22, 23, 24, 25, 26, 35)]
+        names = [f"r_prev_{i}/rms" for i in range(7)] + [names[i] for i in LOCAL_GEOMETRY]
     z = np.abs((x - net.feat_mean.numpy()) / net.feat_std.numpy())
     for i in np.argsort(-z.max(0))[:10]:
         print(f"{names[i]:12s} max |z| {z[:, i].max():8.1f}   p99 |z| "
