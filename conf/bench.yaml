@@ -121,7 +121,8 @@ volume:              # neuroflip-bench task=volume: the volume correction off an
     uncorrected: {volume_correction: false}                # today's seeding (jitter 0.05) without the correction
     uncorrected_jitter1: {volume_correction: false, jitter: 1.0}   # the correction off, seeding jittered as before
     corrected_k05: {volume_correction: true, volume_stiffness: 0.5}
-    corrected: {volume_correction: true}
+    corrected_position: {volume_correction: true, volume_mode: position}   # the particles moved by a second solve (auto's for inexact solvers)
+    corrected: {volume_correction: true}                   # today's: volume_mode auto, PCG's velocity mode (the source in d_hat)
 
 outputs:             # neuroflip-bench task=outputs: what renders, meshes and videos cost per frame
   scene: dam_obstacles

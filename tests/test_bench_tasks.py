@@ -101,7 +101,7 @@ def test_volume_task_compares_the_settings(tmp_path):
                       targets=False)  # its targets are the R = 64 dam break's
     r = json.load(open(out / "volume.json"))["scenes"]["dam_break_R16"]
     assert set(r) == {"before", "uncorrected", "uncorrected_jitter1", "corrected_k05",
-                      "corrected"}
+                      "corrected_position", "corrected"}
     assert len(r["corrected"]["volume_ratio"]) == 6 and r["corrected"]["front"][0] > 0
     assert (out / "volume.png").is_file()
 

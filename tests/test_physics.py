@@ -50,15 +50,70 @@ def test_sloshing_period_matches_linear_theory(compose_sim_cfg):
 
 
 def test_divergence_metric_is_the_projections_error(compose_sim_cfg):
-    """With the volume correction on, dt div u = k (f - 1) after an exact projection: the
-    div_* metrics take that target out, so PCG's stay at its tolerance while |div u|
-    itself does not."""
+    """With the volume correction in the velocity (sim.volume_mode=velocity; auto's for
+    PCG), dt div u = k (f - 1) after an exact projection: the div_* metrics take that
+    target out, so PCG's stay at its tolerance while |div u| itself does not. In position
+    mode (auto's for an inexact solver) the pressure solve is the velocity's alone: div u
+    itself is the projection's error."""
     from neuroflip.sim import poisson
 
     sim = build_simulation(compose_sim_cfg("scene=dam_break", "resolution=24", "frames=10"))
-    assert sim.params.volume_correction
+    assert sim.params.volume_correction and sim.params.volume_mode == "auto"
+    assert sim.volume_mode == "velocity"
     for _ in range(10):
         row = sim.advance_frame()
     raw = np.abs(poisson.divergence(sim.last_system, *sim.u)).mean()
     assert sim.last_system.source.shape[0] == sim.last_system.n
     assert row["div_mean_abs"] < 1e-3 < raw
+
+    sim = build_simulation(compose_sim_cfg("scene=dam_break", "resolution=24", "frames=10",
+                                           "sim.volume_mode=position"))
+    assert sim.volume_mode == "position"
+    for _ in range(10):
+        row = sim.advance_frame()
+    raw = np.abs(poisson.divergence(sim.last_system, *sim.u)).mean()
+    assert sim.last_system.source.shape[0] == 0
+    assert sim.last_system.position_source.shape[0] == sim.last_system.n
+    assert np.isclose(row["div_mean_abs"], raw) and raw < 1e-3
+
+
+def test_position_correction_moves_particles_not_velocities(compose_sim_cfg):
+    """sim.volume_mode=position: from the same compressed state (ten frames of a dam
+    break without the correction), one step with the correction leaves every particle's
+    velocity as the uncorrected step does, moves the particles, and leaves fewer
+    overfull cells' excess volume than the uncorrected step."""
+    import copy
+
+    sim = build_simulation(compose_sim_cfg("scene=dam_break", "resolution=24",
+                                           "sim.volume_correction=false", "sim.jitter=1.0"))
+    for _ in range(10):
+        sim.advance_frame()
+    dt = sim.cfl_dt()
+    off, on = sim, copy.deepcopy(sim)
+    on.params.volume_correction = True
+    on.volume_mode = "position"
+    off.step(dt)
+    s, _ = on.step(dt)
+    assert s.position_source.shape[0] == s.n and s.position_source.max() > 0.05
+    np.testing.assert_array_equal(off.vel, on.vel)
+    moved = np.linalg.norm(off.pos - on.pos, axis=1) / sim.dx
+    assert 0 < moved.max() < 1.0  # a share of a cell: at most the cell's excess
+    excess = []
+    for x in (off, on):
+        x._transfer_to_grid()
+        excess.append(float(np.maximum(x.density - 1.0, 0.0).sum()))
+    assert excess[1] < 0.8 * excess[0], excess
+
+
+def test_auto_volume_mode_follows_the_solver(compose_sim_cfg):
+    """sim.volume_mode=auto: the velocity mode for solvers that meet a tolerance (PCG,
+    hybrid with tol), the position mode for the rest (a fixed count of sweeps, the
+    network); an explicit mode is kept whatever the solver."""
+    from neuroflip.sim.solvers import JacobiSolver, PCGSolver
+
+    cfg = compose_sim_cfg("scene=drop", "resolution=16")
+    assert build_simulation(cfg, solver=PCGSolver()).volume_mode == "velocity"
+    sweeps = JacobiSolver(tol=None, max_iters=4, warm_start=True)
+    assert build_simulation(cfg, solver=sweeps).volume_mode == "position"
+    cfg = compose_sim_cfg("scene=drop", "resolution=16", "sim.volume_mode=velocity")
+    assert build_simulation(cfg, solver=sweeps).volume_mode == "velocity"

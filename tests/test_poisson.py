@@ -100,7 +100,11 @@ def test_stationary_warmup_frames_are_pcgs(compose_sim_cfg):
     sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=solver)
     rows = [sim.advance_frame() for _ in range(4)]
     assert all(r["solver_residual"] <= 1e-5 for r in rows[:2])
-    assert all(r["solver_residual"] > 1e-3 for r in rows[2:])
+    assert any(r["solver_iters"] > r["substeps"] for r in rows[:2])  # PCG iterated
+    # then a sweep a step, short of PCG's tolerance (a falling drop's system barely
+    # changes from step to step: the warm sweep starts near its solution)
+    assert all(r["solver_iters"] == r["substeps"] for r in rows[2:])
+    assert all(r["solver_residual"] > 1e-5 for r in rows[2:])
     assert sim.last_result.iterations == 1
 
 

@@ -12,7 +12,9 @@ kernels: fast        # the step's kernels: fast (particles sorted by cell, band-
 free_surface: ghost  # ghost: p = 0 where phi crosses 0 (ghost fluid); cell: p = 0 at AIR cells' centres
 thin_sheets: true    # cells with 0 < f < 1/2 keep their own distance where no cell beside them is inside (sheets thinner than half a cell count)
 surface_fit: splat   # phi from the particles' volume fraction: splat = the splat's profile inverted (exact for a flat surface); linear = its secant
-volume_correction: true   # rest-density source in d_hat: overfull cells push apart, underfull interior ones pull together
+volume_correction: true   # the rest-density correction: overfull cells push apart, underfull interior ones pull together
 volume_stiffness: 1.0      # share of each cell's volume error (f - 1) corrected per step, in [0, 1]
+volume_mode: auto          # what the correction changes. velocity: the source enters the pressure solve (d_hat) and the particles carry its velocity on; position: a second, separate solve moves the particles (after Kugelstadt et al. 2019), their velocities untouched, the pressure solve the velocity's alone; auto: velocity for a solver that iterates to a tolerance (PCG, hybrid, Jacobi/GS with a tol), position for any other (the network, a fixed count of sweeps: a velocity-carried correction compounds their residual and the run blows up)
+volume_tol: 0.01           # position: relative residual of that solve (MIC(0)-PCG)
 jitter: 0.05         # particle seeding: random offset within the sub-cell, 1 = anywhere .. 0 = at its centre
 surface_band: 2.0    # particle seeding: sub-cells within this many cells of the liquid surface sit at their centre (no jitter)

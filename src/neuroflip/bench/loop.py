@@ -41,12 +41,17 @@ from neuroflip.sim.poisson import mass_fix_mode
 log = logging.getLogger("neuroflip.bench")
 
 
-def run_scene(cfg, entry, solver, progress=False):
+def scene_config(cfg, entry):
+    """The run's config: the scene of a ``loop.scenes`` entry with its sim overrides."""
     c = with_sim(with_scene(cfg, str(entry.scene), "loop.scenes"),
                  OmegaConf.to_container(entry.sim) if entry.get("sim") else {})
     OmegaConf.update(c, "resolution", int(entry.resolution))
     OmegaConf.update(c, "frames", int(entry.frames))
-    sim = build_simulation(c, solver=solver)
+    return c
+
+
+def run_scene(cfg, entry, solver, progress=False):
+    sim = build_simulation(scene_config(cfg, entry), solver=solver)
     rows, status = [], "ok"
     bar = tqdm(total=int(entry.frames), disable=not progress, file=sys.stderr, leave=False,
                desc=str(entry.name))
@@ -164,7 +169,10 @@ def bench_loop(cfg: DictConfig, run_dir: Path) -> dict:
     def measure(name, ckpt, fix, e, make_solver, solver=None):  # ckpt False: a classical one
         # true and shift are one mode (runs made before the surface mode keep their keys)
         kept_as = {None: False, "shift": True}.get(fix, fix)
-        what = {"entry": OmegaConf.to_container(e, resolve=True), "mass_fix": kept_as}
+        # the sim settings the run gets, defaults included: a kept run is stale once a
+        # default changes (sim.volume_mode's did, 2026-12-16)
+        what = {"entry": OmegaConf.to_container(e, resolve=True), "mass_fix": kept_as,
+                "sim": OmegaConf.to_container(scene_config(cfg, e).sim, resolve=True)}
         if solver is not None:
             what["solver"] = solver
         key = _key(ckpt, what)

@@ -226,6 +226,7 @@ class HybridSolver(NNSolver):
         self.refine = PCGSolver(tol=1e-300 if tol is None else tol,
                                 max_iters=2000 if iters is None else int(iters))
         self.name = "hybrid" if checkpoint is None else f"hybrid:{Path(checkpoint).stem}"
+        self.exact = tol is not None  # PCG to tol after the guess
 
     def _solve(self, system, x0):
         if system.frame < self.warmup_frames:

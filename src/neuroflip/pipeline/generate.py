@@ -25,7 +25,7 @@ from neuroflip.io.loaders import load_array, load_mesh
 from neuroflip.io.runs import write_json_atomic
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.families import FAMILIES, make_scene
-from neuroflip.sim.scene import SceneSpec, SimParams
+from neuroflip.sim.scene import SceneSpec, SimParams, resolve_volume_mode
 from neuroflip.sim.simulation import RECORD_FIELDS, Simulation
 from neuroflip.sim.solvers import PCGSolver
 
@@ -37,7 +37,7 @@ SPLITS = ("train", "val", "test")
 # the code did before the key existed: an index written before then has these values
 SIM_KEYS_ADDED = {"free_surface": "cell", "volume_correction": False, "volume_stiffness": 0.5,
                   "jitter": 1.0, "surface_fit": "linear", "surface_band": 0.0,
-                  "thin_sheets": False}
+                  "thin_sheets": False, "volume_mode": "velocity", "volume_tol": 0.01}
 
 
 # keys of the preset and the top level added later, with the values of the code before
@@ -78,11 +78,15 @@ SIM_SPEED_KEYS = ("kernels",)
 def data_config(cfg) -> dict:
     """The keys that define a dataset's contents (compared when an index already exists)."""
     sim = OmegaConf.to_container(cfg.sim, resolve=True)
+    driver = driver_config(cfg)
+    if "volume_mode" in sim:  # auto as the driver resolves it (PCG: velocity; a network:
+        # position): an index made before the key, by PCG, holds the velocity mode's systems
+        sim["volume_mode"] = resolve_volume_mode(sim["volume_mode"], driver["name"] == "pcg")
     return {"preset": {**PRESET_KEYS_ADDED, **OmegaConf.to_container(cfg.preset, resolve=True)},
             "sim": {k: v for k, v in sim.items() if k not in SIM_SPEED_KEYS},
             "shard": int(cfg.shard), "seed_base": int(cfg.seed_base),
             "tolerance": float(cfg.tolerance), "max_iters": int(cfg.max_iters),
-            "driver": driver_config(cfg)}
+            "driver": driver}
 
 
 def _flatten(d, prefix=""):

@@ -430,6 +430,10 @@ class PoissonSystem:
     # the volume correction's share of d_hat (d_hat = dt div u* - source): an exact
     # projection leaves dt div u = source (divergence_error); empty when it is off
     source: np.ndarray = field(default_factory=lambda: NO_SOURCE)
+    # the same source when the correction moves the particles instead
+    # (sim.volume_mode=position): d_hat keeps no share of it; the simulator solves for the
+    # particles' displacement with it (Simulation._volume_displacement). Empty otherwise
+    position_source: np.ndarray = field(default_factory=lambda: NO_SOURCE)
     # the simulator's own grids at assembly (not crops, not copies): p_prev, phi, flags,
     # u (the three face grids of u*) and u_old (before the forces); solvers that build
     # their input in place read them (the NN solver's features). None for stored frames
@@ -529,12 +533,15 @@ class PoissonSystem:
 
 
 def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho, phi=None,
-             theta_min=THETA_MIN, density=None, stiffness=0.0) -> PoissonSystem:
+             theta_min=THETA_MIN, density=None, stiffness=0.0,
+             volume_mode="velocity") -> PoissonSystem:
     """Number the FLUID cells of the box, find their neighbours and regions, and take
     d_hat = dt * div(u*) from the face velocities (m/s). ``phi`` (phi_hat on the grid)
     selects the ghost-fluid free surface; None, the cell-centred one. ``density`` (the
     particles' volume fraction on the grid) with ``stiffness`` > 0 adds the volume
-    correction's source to d_hat (it changes the right-hand side only)."""
+    correction's source to d_hat (it changes the right-hand side only); with
+    ``volume_mode`` position, the source is kept apart as ``position_source`` instead and
+    d_hat is the velocity's alone."""
     ghost_phi = NO_PHI if phi is None else np.ascontiguousarray(phi, np.float64)
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
@@ -555,14 +562,20 @@ def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho, phi=None,
     if density is not None and stiffness > 0:
         source = np.empty(n)
         _volume_source(source, cells, density, touches_air, float(stiffness))
-        d_hat -= source
+        if volume_mode == "velocity":
+            d_hat -= source
     if singular.any():
         project_out_mean(d_hat, label, singular, counts)
         if source.shape[0]:  # what the projection then asks of the divergence
             project_out_mean(source, label, singular, counts)
+    position_source = NO_SOURCE
+    if volume_mode == "position":
+        source, position_source = NO_SOURCE, source
+    elif volume_mode != "velocity":
+        raise ValueError(f"volume_mode {volume_mode!r}: velocity or position")
     return PoissonSystem(flags, lo, hi, cells, index, nbr, diag, d_hat, label, singular,
                          counts, dt, dx, rho, ghost_phi=ghost_phi, theta_min=float(theta_min),
-                         source=source)
+                         source=source, position_source=position_source)
 
 
 def embed_in_box(s: PoissonSystem):
@@ -636,6 +649,15 @@ def apply_pressure_gradient(system: PoissonSystem, p_hat, u, v, w, open_mask):
                         system.ghost_phi, system.theta_min)
 
 
+def apply_displacement_gradient(system: PoissonSystem, q_hat, u, v, w, open_mask):
+    """The position correction's face displacements (m): ``u -= dx * (q_r - q_l)``, what
+    ``apply_pressure_gradient`` would move the liquid by in one step of dt, for q_hat
+    solving the system with the volume source alone (sim.volume_mode=position)."""
+    for axis, vel in enumerate((u, v, w)):
+        _apply_gradient(vel, axis, system.index, q_hat, system.lo, system.dx, system.flags,
+                        open_mask, system.ghost_phi, system.theta_min)
+
+
 def divergence(system: PoissonSystem, u, v, w) -> np.ndarray:
     """div u (1/s) per FLUID cell of the system."""
     out = np.empty(system.n)
@@ -653,4 +675,5 @@ def divergence_error(system: PoissonSystem, u, v, w) -> np.ndarray:
 
 
 __all__ = ["AIR", "FLUID", "SOLID", "PoissonSystem", "assemble", "apply_pressure_gradient",
+           "apply_displacement_gradient",
            "divergence", "divergence_error", "apply_laplacian", "project_out_mean"]

@@ -146,6 +146,8 @@ class SimParams:
     thin_sheets: bool = True  # cells with 0 < f < 1/2 keep their distance (sim/levelset.py)
     volume_correction: bool = True  # the rest-density source in d_hat (sim/poisson.py)
     volume_stiffness: float = 1.0  # the share of a cell's volume error corrected per step
+    volume_mode: str = "auto"  # auto | position | velocity: what the correction changes
+    volume_tol: float = 0.01  # position: the relative residual of its displacement solve
     jitter: float = 0.05  # seeding: particles anywhere in their sub-cell (1) .. at its centre (0)
     surface_band: float = 2.0  # seeding: cells below the surface seeded unjittered
     kernels: str = "fast"  # fast | reference: the step's kernels (debug: the previous ones)
@@ -162,6 +164,8 @@ class SimParams:
                    f"one of {list(FREE_SURFACES)}"),
                   ("surface_fit", p.surface_fit in SURFACE_FITS, f"one of {list(SURFACE_FITS)}"),
                   ("volume_stiffness", 0 <= p.volume_stiffness <= 1, "a number in [0, 1]"),
+                  ("volume_mode", p.volume_mode in VOLUME_MODES, f"one of {list(VOLUME_MODES)}"),
+                  ("volume_tol", 0 < p.volume_tol < 1, "a number in (0, 1)"),
                   ("jitter", 0 <= p.jitter <= 1, "a number in [0, 1]"),
                   ("surface_band", p.surface_band >= 0, "a number >= 0 (cells)"),
                   ("kernels", p.kernels in KERNELS, f"one of {list(KERNELS)}")]
@@ -178,6 +182,17 @@ class SimParams:
 
 
 FREE_SURFACES = ("cell", "ghost")
+VOLUME_MODES = ("auto", "velocity", "position")
+
+
+def resolve_volume_mode(mode: str, exact_solver: bool) -> str:
+    """sim.volume_mode=auto: ``velocity`` (the source in d_hat) for a solver whose every
+    solve meets its tolerance, ``position`` (a second solve moves the particles) for any
+    other: an inexact solve of a velocity-carried correction compounds (README, "Volume
+    correction")."""
+    if mode != "auto":
+        return mode
+    return "velocity" if exact_solver else "position"
 KERNELS = ("fast", "reference")
 LOW_JITTER = 0.5  # below this, the seeding is regular enough to need the volume correction
 

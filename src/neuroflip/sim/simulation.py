@@ -13,8 +13,8 @@ import numpy as np
 from neuroflip.sim import boundary, levelset, particles, poisson, transfer
 from neuroflip.sim.errors import SimulationError
 from neuroflip.sim.grid import SOLID
-from neuroflip.sim.scene import SceneSpec, SimParams, build_initial_state
-from neuroflip.sim.solvers import PressureSolver, SolveResult
+from neuroflip.sim.scene import SceneSpec, SimParams, build_initial_state, resolve_volume_mode
+from neuroflip.sim.solvers import PCGSolver, PressureSolver, SolveResult
 
 # Stages that move particles (the ones the thread-scaling benchmark reports).
 PARTICLE_STAGES = ("p2g", "g2p", "advect", "g2p_advect")
@@ -82,6 +82,9 @@ class Simulation:
         self.unconverged_steps = 0  # solves that stopped above their tolerance
         self.stage_ms = defaultdict(float)
         self.fast = params.kernels == "fast"
+        # sim.volume_mode with auto resolved for this solver (velocity | position)
+        self.volume_mode = resolve_volume_mode(params.volume_mode,
+                                               bool(getattr(solver, "exact", False)))
         # the fast path's particle order: every particle's cell (transfer.cell_key) and the
         # particles' (min, max), both written by the fused G2P + advection; spare (pos,
         # vel, key) buffers for the reorder
@@ -92,6 +95,9 @@ class Simulation:
         self.reorder_every = REORDER_EVERY
         self._splat = transfer.SplatBuffers()
         self._u_old = None
+        self._disp = None  # the position correction's face displacements and masks
+        self._disp_valid = None
+        self._volume_solver = None
         self.last_system = None
         self.snapshot_live = False  # keep copies of each system's live grids (benches)
         self.last_result = None
@@ -226,7 +232,8 @@ class Simulation:
         s = poisson.assemble(self.flags, self.lo, self.hi, self.open_mask, *self.u, dt,
                              self.dx, self.params.rho, phi=self.phi if ghost else None,
                              density=self.density if vc else None,
-                             stiffness=self.params.volume_stiffness if vc else 0.0)
+                             stiffness=self.params.volume_stiffness if vc else 0.0,
+                             volume_mode=self.volume_mode)
         s.frame = self.frame
         s.gravity = float(self.params.gravity)
         s.live = {"p_prev": self.p_prev, "phi": self.phi, "flags": self.flags, "u": self.u,
@@ -291,6 +298,46 @@ class Simulation:
         poisson.apply_pressure_gradient(system, result.p, *self.u, self.open_mask)
         self.p_prev = system.to_grid(result.p)
 
+    def _volume_displacement(self, system):
+        """sim.volume_mode=position: the particles' displacement (m, on the faces) that
+        takes the volume source out, from a second solve with the step's operator and the
+        source alone (Kugelstadt et al. 2019's density projection, on this grid's ghost-fluid
+        operator). It changes positions only: no velocity carries it to later steps, so an
+        inexact pressure solve cannot integrate it. None where nothing is to correct."""
+        src = system.position_source
+        if src.shape[0] == 0 or not np.any(src):
+            return None
+        if self._disp is None:
+            self._disp = [np.zeros_like(a) for a in self.u]
+            self._disp_valid = [np.zeros_like(a) for a in self.valid]
+            self._volume_solver = PCGSolver(tol=self.params.volume_tol, max_iters=200)
+        q_sys = poisson.PoissonSystem(
+            system.flags, system.lo, system.hi, system.cells, system.index, system.nbr,
+            system.diag, -src, system.label, system.singular, system.counts, system.dt,
+            system.dx, system.rho, ghost_phi=system.ghost_phi, theta_min=system.theta_min)
+        q = self._volume_solver.solve(q_sys).p
+        for a in range(3):
+            self._disp[a].fill(0.0)
+        poisson.apply_displacement_gradient(q_sys, q, *self._disp, self.open_mask)
+        fill = boundary.extrapolate_fast if self.fast else boundary.extrapolate
+        for a in range(3):
+            boundary.fluid_face_mask(self._disp_valid[a], a, self.flags, self.lo, self.hi)
+            fill(self._disp[a], self._disp_valid[a], a, self.lo, self.hi, self.layers)
+            boundary.enforce_solid_faces(self._disp[a], a, self.flags, self.lo, self.hi,
+                                         self.open_mask, self.has_obstacles, 0.0)
+        return self._disp
+
+    def _displace(self, disp):
+        """Move the particles through the displacement field (its RK2 path, as a step of
+        1 s through a velocity of the displacement), as _advect does."""
+        gone = np.zeros(self.pos.shape[0], np.bool_)
+        particles.advect(self.pos, *disp, self.dx, 1.0, self.extent, self.open_mask, gone)
+        self._advect(1.0, gone)
+        if self.fast and not self.has_obstacles:  # (_advect renews them with obstacles)
+            transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
+                               self._key)
+            self._bounds = None
+
     def _transfer_to_particles(self, u_old):
         du = [self.u[a] - u_old[a] for a in range(3)]
         transfer.g2p(self.pos, self.vel, *self.u, *du, self.dx, self.params.flip_ratio)
@@ -354,6 +401,8 @@ class Simulation:
             self._project(system, result)
             self._extrapolate(after_projection=True)
             self._enforce_boundaries()
+        with self._timed("volume"):
+            disp = self._volume_displacement(system)
         if self.fast:
             with self._timed("g2p_advect"):
                 gone = self._g2p_advect(u_old, dt)
@@ -363,6 +412,9 @@ class Simulation:
                 self._transfer_to_particles(u_old)
             with self._timed("advect"):
                 self._advect(dt)
+        if disp is not None:
+            with self._timed("volume"):
+                self._displace(disp)
         self.time += dt
         self.dt_prev = dt
         self.steps += 1

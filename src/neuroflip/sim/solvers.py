@@ -42,6 +42,9 @@ class PressureSolver:
     name = "base"
     needs: frozenset = frozenset()
     warm_start = False
+    # whether it solves to a tolerance (sim.volume_mode=auto corrects the volume through
+    # the velocity for such a solver, by moving the particles for any other)
+    exact = False
 
     def solve(self, system: PoissonSystem, x0: np.ndarray | None = None) -> SolveResult:
         t0 = time.perf_counter()
@@ -193,6 +196,7 @@ class PCGSolver(PressureSolver):
     """MIC(0)-preconditioned conjugate gradient; the ground truth at tol 1e-5."""
 
     name = "pcg"
+    exact = True
 
     def __init__(self, tol=1e-5, max_iters=2000, warm_start=False, tau=0.97, sigma=0.25):
         self.tol, self.max_iters, self.warm_start = float(tol), int(max_iters), bool(warm_start)
@@ -251,6 +255,7 @@ class _Stationary(PressureSolver):
         if tol is None and max_iters is None:
             raise ConfigError("solver.max_iters", max_iters, "give tol, max_iters or both")
         self.tol = None if tol is None else float(tol)
+        self.exact = self.tol is not None  # it iterates to a tolerance (the paper's 1e-4)
         self.max_iters = 2000 if max_iters is None else int(max_iters)
         self.check_every, self.omega = max(1, int(check_every)), float(omega)
         self.warm_start = bool(warm_start)
