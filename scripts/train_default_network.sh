@@ -1,12 +1,21 @@
 #!/usr/bin/env bash
-# Reproduce the network shipped in src/neuroflip/assets/nn_default.ckpt:
-# the small preset's data, beta2*, w = 1, ReLU, 15 epochs, seed 0 (about 6 minutes here).
+# Reproduce the network shipped in src/neuroflip/assets/nn_default.ckpt: issue 13's `local`
+# (features=beta2r, model.target=local: the residual's shape and the geometry in, a step
+# homogeneous in the residual out; frame units, p_prev noise 0.1 of the frame's rms change,
+# cosine schedule, the checkpoint with the best validation residual of 10 epochs, seed 0) on
+# the s13 data: the small preset with every substep of every 5th frame, three families
+# (free_fall, dam_break, tank), shard 0 (15 simulations, 22.5 M samples). About 12 min of
+# data and 40 min of training on this 2-core machine; the data is kept if it exists.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+DATA=data/s13_shard0.h5
+.venv/bin/neuroflip-generate preset=small preset.substeps=all \
+  "preset.families=[free_fall,dam_break,tank]" shard=0 output=$DATA progress=false
 rm -rf outputs/default_network  # a fresh run: no earlier checkpoints beside the new ones
-.venv/bin/neuroflip-generate preset=small progress=false
-.venv/bin/neuroflip-train features=beta2 loss.w=1 model.activation=relu seed=0 \
-  'data.path=data/small_shard*.h5' hydra.run.dir=outputs/default_network \
-  trainer.enable_progress_bar=false
+.venv/bin/neuroflip-train "data.path=[$DATA]" data.train_sims=9 model.units=frame \
+  data.p_prev_noise=0.1 data.p_prev_noise_of=change model.lr_schedule=cosine \
+  callbacks.model_checkpoint.monitor=val/rel_residual trainer.max_epochs=10 \
+  +trainer.limit_val_batches=200 model.target=local features=beta2r model.width_mult=2.6667 \
+  seed=0 hydra.run.dir=outputs/default_network trainer.enable_progress_bar=false
 best=$(python3 -c "import json;print(json.load(open('outputs/default_network/metrics.json'))['best_checkpoint'])")
 .venv/bin/python scripts/export_network.py "$best"

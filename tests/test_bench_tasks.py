@@ -59,7 +59,13 @@ def test_nn_speed_task_compares_the_network_with_pcg(tmp_path):
                       "nn_speed.step_resolutions=[16]", "nn_speed.step_frames=2")
     r = json.load(open(out / "nn_speed.json"))
     e = r["resolutions"]["16"]
-    assert r["flops_per_cell"] == 2 * (28 * 56 + 3 * 56 * 56 + 56) and r["peak_gflops"] > 0
+    from neuroflip.learn.model import load_pressure_module
+    from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT
+
+    first = load_pressure_module(str(DEFAULT_CHECKPOINT)).net.net[0]  # 28 (beta2) or 21 in
+    assert first.out_features == 56  # (local: the residual's shape and the geometry)
+    assert r["flops_per_cell"] == 2 * (first.in_features * 56 + 3 * 56 * 56 + 56)
+    assert r["peak_gflops"] > 0
     assert r["bf16_peak_gflops"] > 0 and r["precision"] in ("fp32", "bf16")
     assert e["speedup"] > 0 and e["features_ns_per_cell"] > 0 and 0 < e[
         "forward_fraction_of_peak"] < 1.5 and e["forward_fraction_of_bf16_peak"] > 0

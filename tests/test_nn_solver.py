@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from neuroflip.learn.data import collate_frames, frame_sample
+from neuroflip.learn.features import VARIANTS
 from neuroflip.learn.model import load_pressure_module
 from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT, NNSolver
 from neuroflip.learn.operator import frame_system
@@ -24,7 +25,9 @@ EXE = shutil.which("neuroflip-simulate") or os.path.join(os.path.dirname(sys.exe
 def test_shipped_network_exists_and_loads():
     assert DEFAULT_CHECKPOINT.is_file()
     m = load_pressure_module(str(DEFAULT_CHECKPOINT))
-    assert m.hparams.features == "beta2"
+    # issue 13's `local`: the residual's shape and the geometry in, a homogeneous step out
+    assert m.hparams.features == "beta2r" and m.hparams.target == "local"
+    assert m.hparams.units == "frame"
 
 
 def test_in_the_loop_prediction_matches_the_lightning_module(compose_sim_cfg, tmp_path):
@@ -39,12 +42,20 @@ def test_in_the_loop_prediction_matches_the_lightning_module(compose_sim_cfg, tm
     p_loop = sim.last_result.p
     # the same frame through the training path: record -> sample -> module
     arrays, attrs = sim.frame_record()
-    batch = collate_frames([dict(frame_sample("beta2", arrays, attrs), name="f")])
     module = load_pressure_module(str(DEFAULT_CHECKPOINT))
+    hp = module.hparams
+    sample = frame_sample(hp.features, arrays, attrs, units=hp.get("units", "p_hat"))
+    batch = collate_frames([dict(sample, name="f")])
     with torch.inference_mode():
         p_module = module(batch["x"]).double().numpy()
-    np.testing.assert_allclose(p_loop, p_module, rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(batch["p"].numpy(), p_loop, rtol=1e-5, atol=1e-7)
+    # the record holds the loop's pressure; the sample has it in the network's units
+    s = sim.last_system
+    c = s.cells - s.lo.astype(s.cells.dtype)
+    np.testing.assert_allclose(arrays["p"][c[:, 0], c[:, 1], c[:, 2]], p_loop, rtol=1e-12)
+    want = batch["p"].double().numpy()
+    # beta2r's residual columns come from the record's float32 d_hat in training
+    # (test_live_features_equal_the_frame_record_features): agreement to ~1e-5 of the scale
+    np.testing.assert_allclose(p_module, want, rtol=1e-4, atol=1e-4 * np.abs(want).max())
 
 
 def test_warmup_frames_use_pcg(compose_sim_cfg):
@@ -166,18 +177,22 @@ def test_guard_corrects_steps_above_the_bound_and_counts_them(compose_sim_cfg):
 
 
 def test_guard_catches_inputs_far_outside_the_training_range(compose_sim_cfg):
-    """u* a thousand times larger than anything trained on: the prediction's residual is
-    far off, the guard corrects it to the bound; an unguarded run stops naming the frame."""
+    """u* a thousand times larger than anything trained on (for a network that reads the
+    pressure's level; model.target=local reads the residual's shape, the same at any
+    scale): the prediction's residual is far off, the guard corrects it to the bound; a
+    p_prev of NaN the same; an unguarded run stops naming the frame."""
     sim = build_simulation(compose_sim_cfg("scene=dam_obstacles", "resolution=24"),
                            solver=NNSolver(warmup_frames=0, max_residual=0.1, fallback="correct"),
                            capture=RECORD_FIELDS)
     sim.advance_frame()
     s = sim.last_system
-    s.extras["u_star"] = 1e3 * s.extras["u_star"]
+    if sim.solver.module.hparams.get("target", "p") != "local":
+        s.extras["u_star"] = 1e3 * s.extras["u_star"]
     raw = s.relative_residual(sim.solver.predict(s))
     r = sim.solver.solve(s)
     assert raw > 0.1 and r.corrected and r.residual <= 0.1
-    s.extras["u_star"] = np.full_like(s.extras["u_star"], np.nan)
+    s.extras["p_prev"] = np.full_like(s.extras["p_prev"], np.nan)
+    assert not np.all(np.isfinite(sim.solver.predict(s)))
     r = sim.solver.solve(s)
     assert np.all(np.isfinite(r.p)) and r.corrected and r.residual <= 0.1
     with pytest.raises(SimulationError, match="frame"):
@@ -261,6 +276,7 @@ def test_iterations_feed_each_pass_its_predecessor_as_p_prev(compose_sim_cfg):
     p_prev (in the loop, from the grids, and on a kept system, from its crops), nothing
     else changes."""
     from neuroflip.learn.features import build_features
+    from neuroflip.learn.units import to_units, unit_scale
 
     one, two = NNSolver(warmup_frames=0), NNSolver(warmup_frames=0, iterations=2)
     sim = build_simulation(compose_sim_cfg("scene=drop", "resolution=16"), solver=two,
@@ -272,9 +288,12 @@ def test_iterations_feed_each_pass_its_predecessor_as_p_prev(compose_sim_cfg):
     assert s.live is None  # a kept system: the crops' path
     p1 = one.predict(s)
     fields = {**s.box_fields(), "p_prev": s.to_box(p1)}
-    x = build_features("beta2", s.cells - s.lo.astype(s.cells.dtype), fields)
+    x = build_features(one.variant, s.cells - s.lo.astype(s.cells.dtype), fields,
+                       (s.nbr, s.diag, s.d_hat))
+    scale = unit_scale(one.units, s.dt, s.dx, s.gravity, s.d_hat)  # the network's units
+    to_units(x, one.variant, scale)
     with torch.inference_mode():
-        want = one.module(torch.from_numpy(x)).double().numpy()
+        want = one.module(torch.from_numpy(x)).double().numpy() * scale
     tol = {"rtol": 1e-5, "atol": 1e-6 * np.abs(want).max()}
     np.testing.assert_allclose(sim.last_result.p, want, **tol)  # the loop's (grids)
     np.testing.assert_allclose(two.predict(s), want, **tol)  # the crops'
@@ -320,14 +339,16 @@ def test_folded_forward_equals_the_module(activation):
     from neuroflip.learn.model import PressureMLP
 
     torch.manual_seed(0)
-    if activation == "relu":
-        mlp = load_pressure_module(str(DEFAULT_CHECKPOINT)).net
+    dim = 28
+    if activation == "relu":  # the shipped network, whatever its inputs
+        shipped = load_pressure_module(str(DEFAULT_CHECKPOINT))
+        mlp, dim = shipped.net, VARIANTS[shipped.hparams.features]
     else:
         act, _, target = activation.partition("_")
         mlp = PressureMLP(28, act, feat_mean=torch.randn(28), feat_std=torch.rand(28) + 0.5,
                           p_scale=3.0, target=target or "p").eval()
         assert mlp.skip == (target == "delta")
-    x = torch.randn(5000, 28) * 2
+    x = torch.randn(5000, dim) * 2
     with torch.inference_mode():
         want = mlp(x).double().numpy()
     scale = np.abs(want).max()
