@@ -149,6 +149,19 @@ def test_same_config_trains_to_same_metrics(tiny, tmp_path):
         assert runs[0][key] == pytest.approx(runs[1][key], rel=1e-5), key
 
 
+def test_last_checkpoint_is_every_epochs_even_without_improvement(tiny, tmp_path):
+    """last.ckpt (what ckpt_path= resumes from) is the latest epoch's, also when that
+    epoch did not improve the monitored metric (mode=max on a falling loss: only epoch
+    0 is a best); the best checkpoint stays the best's."""
+    cfg = train_cfg(tmp_path, tiny, "features=beta", "trainer.max_epochs=3",
+                    "callbacks.model_checkpoint.mode=max")
+    train(cfg, tmp_path)
+    ck = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)
+    assert ck["epoch"] == 2 and ck["lr_schedulers"] is not None
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == [
+        "best-epoch000.ckpt", "last.ckpt"]
+
+
 def test_checkpoint_of_another_variant_is_refused(tiny, tmp_path):
     d = tmp_path / "beta"
     train(train_cfg(d, tiny, "features=beta"), d)
