@@ -14,7 +14,7 @@
 #   table2:  the table again with local_dl
 # Needs outputs/i13d/{local,local_s1} (bash scripts/issue13_residual.sh) and data/s13_shard0.h5.
 # Every stage skips what exists, so it resumes.
-#   bash scripts/issue13_position.sh      # ~20 min of tables, ~15 min of data, ~20 min of training here
+#   bash scripts/issue13_position.sh      # ~13 min a table, ~12 min of data, ~40 min of training here
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin
