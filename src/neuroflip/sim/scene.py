@@ -144,7 +144,7 @@ class SimParams:
     free_surface: str = "ghost"  # ghost | cell (see sim/poisson.py)
     surface_fit: str = "splat"  # splat | linear: phi from f (see sim/levelset.py)
     thin_sheets: bool = True  # cells with 0 < f < 1/2 keep their distance (sim/levelset.py)
-    volume_correction: bool = True  # the rest-density source in d_hat (sim/poisson.py)
+    volume_correction: bool = True  # the rest-density correction (sim/poisson.py)
     volume_stiffness: float = 1.0  # the share of a cell's volume error corrected per step
     volume_mode: str = "auto"  # auto | position | velocity: what the correction changes
     volume_tol: float = 0.01  # position: the relative residual of its displacement solve
@@ -183,18 +183,18 @@ class SimParams:
 
 FREE_SURFACES = ("cell", "ghost")
 VOLUME_MODES = ("auto", "velocity", "position")
+KERNELS = ("fast", "reference")
+LOW_JITTER = 0.5  # below this, the seeding is regular enough to need the volume correction
 
 
 def resolve_volume_mode(mode: str, exact_solver: bool) -> str:
-    """sim.volume_mode=auto: ``velocity`` (the source in d_hat) for a solver whose every
-    solve meets its tolerance, ``position`` (a second solve moves the particles) for any
-    other: an inexact solve of a velocity-carried correction compounds (README, "Volume
-    correction")."""
+    """sim.volume_mode=auto: ``velocity`` (the source in d_hat) for a solver that
+    iterates to a tolerance (``PressureSolver.exact``), ``position`` (a second solve moves
+    the particles) for any other: an inexact solve of a velocity-carried correction
+    compounds (README, "Volume correction")."""
     if mode != "auto":
         return mode
     return "velocity" if exact_solver else "position"
-KERNELS = ("fast", "reference")
-LOW_JITTER = 0.5  # below this, the seeding is regular enough to need the volume correction
 
 
 @dataclass
