@@ -6,6 +6,7 @@ import math
 import time
 from collections import defaultdict
 from contextlib import contextmanager
+from dataclasses import replace
 
 import numba
 import numpy as np
@@ -192,12 +193,16 @@ class Simulation:
         if self.params.free_surface == "ghost":
             boundary.unmark_outside(self.flags, self.phi, self.lo, self.hi)
 
-    def _extrapolate(self, after_projection):
+    def _extrapolate(self, after_projection, u=None, valid=None):
+        """Fill the faces beyond the liquid from the known ones; ``u``, ``valid``: other
+        face fields than the velocity's (the position correction's displacement)."""
+        u = self.u if u is None else u
+        valid = self.valid if valid is None else valid
         for a in range(3):
             if after_projection:
-                boundary.fluid_face_mask(self.valid[a], a, self.flags, self.lo, self.hi)
+                boundary.fluid_face_mask(valid[a], a, self.flags, self.lo, self.hi)
             fill = boundary.extrapolate_fast if self.fast else boundary.extrapolate
-            fill(self.u[a], self.valid[a], a, self.lo, self.hi, self.layers)
+            fill(u[a], valid[a], a, self.lo, self.hi, self.layers)
 
     def _velocity_before_forces(self):
         """A copy of the face velocities before the forces (FLIP's u_old). The fast path
@@ -212,9 +217,10 @@ class Simulation:
             self._u_old[a][sl] = self.u[a][sl]
         return self._u_old
 
-    def _enforce_boundaries(self):
+    def _enforce_boundaries(self, u=None):
+        u = self.u if u is None else u
         for a in range(3):
-            boundary.enforce_solid_faces(self.u[a], a, self.flags, self.lo, self.hi,
+            boundary.enforce_solid_faces(u[a], a, self.flags, self.lo, self.hi,
                                          self.open_mask, self.has_obstacles, 0.0)
 
     def _apply_forces(self, dt):
@@ -311,20 +317,14 @@ class Simulation:
             self._disp = [np.zeros_like(a) for a in self.u]
             self._disp_valid = [np.zeros_like(a) for a in self.valid]
             self._volume_solver = PCGSolver(tol=self.params.volume_tol, max_iters=200)
-        q_sys = poisson.PoissonSystem(
-            system.flags, system.lo, system.hi, system.cells, system.index, system.nbr,
-            system.diag, -src, system.label, system.singular, system.counts, system.dt,
-            system.dx, system.rho, ghost_phi=system.ghost_phi, theta_min=system.theta_min)
+        q_sys = replace(system, d_hat=-src, position_source=poisson.NO_SOURCE, extras={},
+                        live=None)
         q = self._volume_solver.solve(q_sys).p
         for a in range(3):
             self._disp[a].fill(0.0)
         poisson.apply_displacement_gradient(q_sys, q, *self._disp, self.open_mask)
-        fill = boundary.extrapolate_fast if self.fast else boundary.extrapolate
-        for a in range(3):
-            boundary.fluid_face_mask(self._disp_valid[a], a, self.flags, self.lo, self.hi)
-            fill(self._disp[a], self._disp_valid[a], a, self.lo, self.hi, self.layers)
-            boundary.enforce_solid_faces(self._disp[a], a, self.flags, self.lo, self.hi,
-                                         self.open_mask, self.has_obstacles, 0.0)
+        self._extrapolate(True, self._disp, self._disp_valid)
+        self._enforce_boundaries(self._disp)
         return self._disp
 
     def _displace(self, disp):
