@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 13, fifth session: the volume correction as a position correction
-# (sim.volume_mode=position, the default since 2026-12-16), then DAgger with `local` driving.
+# (sim.volume_mode=position; auto, the default since 2026-12-16, gives it to the network and
+# to fixed sweep counts, PCG keeps velocity), then DAgger with `local` driving.
 #   table:   issue 13's six scenes with PCG, 1 and 4 warm Jacobi sweeps, `local` and
 #            `local_s1` (scripts/issue13_residual.sh's networks, which it trains): the
 #            correction-on scenes now correct positions, the -off ones are as before
