@@ -13,7 +13,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from neuroflip.io.dataset import DatasetError, FrameReader, list_sims
-from neuroflip.learn.data import collate_frames, frame_sample
+from neuroflip.learn.data import FrameDataModule, collate_frames, frame_sample
 from neuroflip.learn.features import VARIANTS, build_features, feature_names
 from neuroflip.learn.model import PressureMLP, frame_losses, n_parameters
 from neuroflip.learn.operator import apply_L, frame_system
@@ -48,6 +48,20 @@ def train_cfg(tmp_path, data, *overrides):
             "trainer.max_epochs=1", "+trainer.limit_train_batches=3",
             "+trainer.limit_val_batches=2", "+trainer.limit_test_batches=2",
             "trainer.enable_progress_bar=false", "trainer.log_every_n_steps=1", *overrides])
+
+
+def test_a_loader_worker_gives_the_in_process_batches(tiny):
+    """data.num_workers=0 is the default (faster on this 2-core machine); the worker path
+    (spawned, numba and torch single-threaded) still yields the same frames, bit for bit."""
+    def batches(workers):
+        dm = FrameDataModule(str(tiny), "beta2r", num_workers=workers, shuffle=False)
+        dm.setup()
+        return [b for _, b in zip(range(3), dm.train_dataloader())]
+
+    for a, b in zip(batches(0), batches(1), strict=True):
+        assert a["names"] == b["names"]
+        for k in ("x", "p", "div", "nbr", "diag", "frame"):
+            assert torch.equal(a[k], b[k]), k
 
 
 def test_feature_dimensions(tiny):
