@@ -48,6 +48,11 @@ shutil.copy(ev / "fig5" / "renders.png", dst / "fig5_renders.png")
 panels("fig5", [DIV, VOL], "fig5_curves.png", "ball_hits_surface: L_p only vs L_p + L_d")
 panels("fig6_7", [DIV], "fig6_divergence.png", "dam_obstacles: beta1* vs beta2* vs PCG")
 panels("fig6_7", [VOL], "fig7_volume.png", "dam_obstacles: beta1* vs beta2* vs PCG")
+for d in sorted(ev.glob("fig6_7_r*")):  # Figs. 6-7 again at the paper's resolution
+    R = d.name.split("_r")[-1]
+    title = f"dam_obstacles R={R}: beta1* vs beta2* vs PCG"
+    panels(d.name, [DIV], f"fig6_divergence_r{R}.png", title)
+    panels(d.name, [VOL], f"fig7_volume_r{R}.png", title)
 panels("fig13", [DIV, VOL], "fig13_reciprocating_tank.png", "reciprocating tank")
 fig, axes = plt.subplots(1, 3, figsize=(18, 3.6), dpi=120)
 for ax, s in zip(axes, ("two_balls", "dam_break", "pour_steps")):
@@ -58,7 +63,7 @@ plt.close(fig)
 shutil.copy(ev / "linear_relu" / "renders.png", dst / "linear_relu_renders.png")
 panels("linear_relu", [DIV, VOL], "linear_relu_curves.png", "two_balls: ReLU vs linear")
 
-# scale expansion: volume and divergence of the network against PCG at 1x, 2x, 3x
+# scale expansion: volume and divergence of each network against PCG at 1x, 2x, 3x
 rows = []
 for d in sorted(ev.glob("scale_*")):
     summ = json.load(open(d / "summary.json"))
@@ -67,21 +72,24 @@ for d in sorted(ev.glob("scale_*")):
     kind = "fixed dx (larger domain)" if "fixed" in d.name else "same domain, finer dx"
     if d.name.endswith("_1"):
         kind = "training resolution"
-    rows.append({"run": d.name, "kind": kind, "scale": cfg.get("scale", 1),
-                 "resolution": cfg["resolution"],
-                 "pcg_div": by["pcg"]["div_mean_abs"], "nn_div": by["beta2"]["div_mean_abs"],
-                 "pcg_volume_final": by["pcg"]["volume_ratio_final"],
-                 "nn_volume_final": by["beta2"]["volume_ratio_final"],
-                 "nn_volume_min": by["beta2"]["volume_ratio_min"],
-                 "pcg_solve_ms": by["pcg"]["solve_ms_per_frame"],
-                 "nn_solve_ms": by["beta2"]["solve_ms_per_frame"], "status": by["beta2"]["status"]})
-rows.sort(key=lambda r: (r["resolution"], r["kind"]))
-lines = ["| run | R | scale | mean div PCG | mean div NN | final volume PCG | final volume NN | "
-         "min volume NN | solve ms PCG | solve ms NN |", "|" + "---|" * 10]
+    for net in (k for k in by if k != "pcg"):
+        rows.append({"run": d.name, "kind": kind, "net": net, "scale": cfg.get("scale", 1),
+                     "resolution": cfg["resolution"],
+                     "pcg_div": by["pcg"]["div_mean_abs"], "nn_div": by[net]["div_mean_abs"],
+                     "pcg_volume_final": by["pcg"]["volume_ratio_final"],
+                     "nn_volume_final": by[net]["volume_ratio_final"],
+                     "nn_volume_min": by[net]["volume_ratio_min"],
+                     "pcg_solve_ms": by["pcg"]["solve_ms_per_frame"],
+                     "nn_solve_ms": by[net]["solve_ms_per_frame"], "status": by[net]["status"]})
+rows.sort(key=lambda r: (r["resolution"], r["kind"], r["net"]))
+lines = ["| run | R | scale | network | mean div PCG | mean div NN | final volume PCG | "
+         "final volume NN | min volume NN | solve ms PCG | solve ms NN | status |",
+         "|" + "---|" * 12]
 for r in rows:
-    lines.append(f"| {r['kind']} | {r['resolution']} | {r['scale']} | {r['pcg_div']:.3g} | "
-                 f"{r['nn_div']:.3g} | {r['pcg_volume_final']:.3f} | {r['nn_volume_final']:.3f} | "
-                 f"{r['nn_volume_min']:.3f} | {r['pcg_solve_ms']:.1f} | {r['nn_solve_ms']:.1f} |")
+    lines.append(f"| {r['kind']} | {r['resolution']} | {r['scale']} | {r['net']} | "
+                 f"{r['pcg_div']:.3g} | {r['nn_div']:.3g} | {r['pcg_volume_final']:.3f} | "
+                 f"{r['nn_volume_final']:.3f} | {r['nn_volume_min']:.3f} | "
+                 f"{r['pcg_solve_ms']:.1f} | {r['nn_solve_ms']:.1f} | {r['status']} |")
 (dst / "scale_expansion.md").write_text("\n".join(lines) + "\n")
 fig, axes = plt.subplots(1, 2, figsize=(12, 3.6), dpi=120)
 for d in sorted(ev.glob("scale_*")):
@@ -115,6 +123,6 @@ for R, e in nn["resolutions"].items():
                  f"{e['nn_ms']:.2f} | {e['speedup']:.2f}x | {e['features_ns_per_cell']:.1f} | "
                  f"{e['forward_ns_per_cell']:.1f} | {100 * e['forward_fraction_of_peak']:.1f}% |")
 (dst / "nn_speed.md").write_text("\n".join(lines) + "\n")
-for name in ("fig5", "fig6_7", "fig13", "linear_relu"):
+for name in ["fig5", "fig6_7", "fig13", "linear_relu"] + [d.name for d in ev.glob("fig6_7_r*")]:
     shutil.copy(ev / name / "comparison.md", dst / f"{name}_comparison.md")
 print(f"figures in {dst}: {sorted(p.name for p in dst.iterdir())}")
