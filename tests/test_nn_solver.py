@@ -357,3 +357,48 @@ def test_folded_forward_equals_the_module(activation):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5 * scale)
     got16 = FoldedMLP(mlp, torch.bfloat16, chunk=700)(x.numpy())
     assert np.abs(got16 - want).max() <= 0.02 * scale
+
+
+def test_fused_local_inputs_give_the_feature_path_frames(compose_sim_cfg):
+    """solver.fused_inputs (default): a ``local`` network reads its 21 inputs in one kernel
+    from the system, not through the 36 beta2r features, to_units and local_inputs. Its
+    inputs differ from those only in the rounding of the residual's rms (torch sums the
+    seven squares in another order): the pressure of one system agrees to float32
+    round-off, over one pass and two, and a 24-frame run keeps the same volume and
+    energy curves."""
+    from neuroflip.learn.features import LocalInputs, build_features_live
+    from neuroflip.learn.model import LOCAL_FLOOR, local_inputs
+    from neuroflip.learn.units import to_units, unit_scale
+
+    cfg = compose_sim_cfg("scene=dam_obstacles", "resolution=16")
+    rows, kept = {}, {}
+    for fused in (True, False):
+        solver = NNSolver(warmup_frames=2, fused_inputs=fused)
+        assert solver.fast == fused
+        sim = build_simulation(cfg, solver=solver)
+        sim.snapshot_live = True
+        rows[fused] = [sim.advance_frame() for _ in range(24)]
+        kept[fused] = sim.last_system
+    for a, b in zip(rows[True], rows[False]):
+        assert a["solver_iters"] == b["solver_iters"]
+        assert abs(a["volume_ratio"] - b["volume_ratio"]) < 1e-7
+        assert abs(a["kinetic_energy"] - b["kinetic_energy"]) <= 1e-6 * a["kinetic_energy"]
+    s = kept[False]
+    s.frame = 10 ** 6
+    assert s.live is not None and s.n > 100
+    fused, old = NNSolver(), NNSolver(fused_inputs=False)
+    for it in (1, 2):
+        fused.iterations = old.iterations = it
+        want = old.predict(s)
+        np.testing.assert_allclose(fused.predict(s), want, rtol=0,
+                                   atol=1e-6 * np.abs(want).max())
+    # the inputs themselves: the same columns, value for value but the rms's last bit
+    scale = unit_scale(old.units, s.dt, s.dx, s.gravity, s.d_hat)
+    x36 = to_units(build_features_live("beta2r", s), "beta2r", scale)
+    want, want_scale = (t.numpy() for t in local_inputs(torch.from_numpy(x36)))
+    got, got_scale, p0 = LocalInputs(LOCAL_FLOOR)(s, scale)
+    np.testing.assert_array_equal(got[:, 7:], want[:, 7:])  # geometry: bit for bit
+    np.testing.assert_array_equal(p0, x36[:, 0])
+    np.testing.assert_allclose(got_scale, want_scale, rtol=3e-7)
+    np.testing.assert_allclose(got[:, :7], want[:, :7], rtol=3e-7, atol=1e-6)
+    assert NNSolver(fused_inputs=True, checkpoint=None).fast  # the shipped network: local

@@ -233,3 +233,101 @@ def build_features_live(variant, system, out=None):
         residual_columns(out, system.from_grid(g["p_prev"]), system.nbr, system.diag,
                          system.d_hat)
     return out
+
+
+# --- model.target=local in the loop: its 21 inputs straight from the system --------------
+# The layers of a ``local`` network read only beta2r's residual columns (over their rms)
+# and its geometry (learn/model.py: LOCAL_R, LOCAL_GEOMETRY), and the skip adds p_prev_0
+# back: 22 of the 36 columns. Building all 36, scaling the pressure-like ones (to_units)
+# and gathering the 21 (local_inputs) cost 3x the kernel below at R = 80.
+
+LOCAL_PHI_COL = 13  # local input columns: 0-6 the residual / its rms, 7-12 O_1..O_6,
+#                     13-19 phi_0..phi_6, 20 diag_0
+
+
+@njit(parallel=True, cache=True)
+def _local_inputs_live(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale, floor,
+                       r, out, lscale, p0):
+    """out (n, 21): the ``local`` network's inputs; lscale the residual's rms over the
+    cell and its six neighbours (+ floor), p0 p_prev at the cell, both in network units.
+    pp is p_prev per FLUID cell (float32, as a frame record stores it); the residual is
+    formed in float64 and rounded to float32, then scaled in float32 (residual_columns
+    then to_units, value for value)."""
+    n = cells.shape[0]
+    for c in prange(n):
+        s = -diag[c] * pp[c]
+        for d in range(6):
+            m = nbr[c, d]
+            if m >= 0:
+                s += pp[m]
+        r[c] = np.float32(d_hat[c] - s) * inv_scale
+    for c in prange(n):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        r0 = r[c]
+        out[c, 0] = r0
+        ss = r0 * r0
+        for d in range(6):
+            m = nbr[c, d]
+            rd = r[m] if m >= 0 else np.float32(0.0)
+            out[c, 1 + d] = rd
+            ss += rd * rd
+            a, b, e = _neighbour(i, j, k, d)
+            if lo[0] <= a < hi[0] and lo[1] <= b < hi[1] and lo[2] <= e < hi[2]:
+                out[c, 7 + d] = 1.0 if flags[a, b, e] == SOLID else 0.0
+            else:  # beyond the crop: SOLID
+                out[c, 7 + d] = 1.0
+            out[c, LOCAL_PHI_COL + 1 + d] = phi[min(max(a, lo[0]), hi[0] - 1),
+                                                min(max(b, lo[1]), hi[1] - 1),
+                                                min(max(e, lo[2]), hi[2] - 1)]
+        sc = np.sqrt(ss / np.float32(7.0)) + floor
+        for d in range(7):
+            out[c, d] = out[c, d] / sc
+        out[c, LOCAL_PHI_COL] = phi[i, j, k]
+        out[c, 20] = diag[c]
+        lscale[c] = sc
+        p0[c] = np.float32(pp[c]) * inv_scale
+
+
+@njit(parallel=True, cache=True)
+def local_pressure(h, lscale, p0, scale, out):
+    """out = (h * lscale + p0) * scale in float64: the ``local`` network's pressure from
+    its layers' output h (network units; FoldedMLP's arithmetic, value for value)."""
+    for c in prange(h.shape[0]):
+        out[c] = (np.float64(h[c]) * np.float64(lscale[c]) + np.float64(p0[c])) * scale
+    return out
+
+
+class LocalInputs:
+    """The ``local`` network's inputs in the loop, in preallocated buffers that grow by a
+    quarter when a step has more FLUID cells than any before."""
+
+    DIM = 21
+
+    def __init__(self, floor):
+        self.floor = np.float32(floor)
+        self._n = 0
+
+    def _room(self, n):
+        if n > self._n:
+            self._n = m = int(n * 1.25) + 1
+            self.x = np.empty((m, self.DIM), np.float32)
+            self.r = np.empty(m, np.float32)
+            self.lscale = np.empty(m, np.float32)
+            self.p0 = np.empty(m, np.float32)
+            self.p = np.empty(m, np.float64)
+
+    def __call__(self, system, scale, p_prev=None):
+        """(inputs, lscale, p0) of a system's FLUID cells from its grids; ``p_prev`` (per
+        FLUID cell) in place of the step's previous pressure where given; ``scale`` the
+        network's unit (p_hat per unit)."""
+        n = system.n
+        self._room(n)
+        g = system.live
+        pp = system.from_grid(g["p_prev"]) if p_prev is None else p_prev
+        pp = np.asarray(pp, dtype=np.float32)
+        x, lscale, p0 = self.x[:n], self.lscale[:n], self.p0[:n]
+        _local_inputs_live(system.cells, system.nbr, system.lo, system.hi, g["flags"],
+                           g["phi"], pp, np.ascontiguousarray(system.diag, np.float64),
+                           np.ascontiguousarray(system.d_hat, np.float64),
+                           np.float32(1.0 / scale), self.floor, self.r[:n], x, lscale, p0)
+        return x, lscale, p0

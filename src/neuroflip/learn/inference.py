@@ -85,10 +85,6 @@ class FoldedMLP:
         return h if act is None else act(h)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        n = x.shape[0]
-        if self._out.shape[0] < n:
-            self._out = torch.empty(int(n * 1.25) + 1, dtype=torch.float32)
-        out = self._out[:n]
         xt = torch.from_numpy(x)
         scale = None
         if self.local:
@@ -96,6 +92,22 @@ class FoldedMLP:
 
             with torch.inference_mode():
                 xt, scale = local_inputs(xt)
+        p = self.layers_out(xt).astype(np.float64)
+        if scale is not None:
+            p *= scale.numpy()
+        if self.skip:
+            p += x[:, 0]
+        return p
+
+    def layers_out(self, x) -> np.ndarray:
+        """float32 (n,) output of the folded layers alone on float32 (n, in) inputs (a
+        tensor or an array; ``local`` and ``skip`` are the caller's), in one buffer that
+        the next call reuses."""
+        xt = torch.from_numpy(x) if isinstance(x, np.ndarray) else x
+        n = xt.shape[0]
+        if self._out.shape[0] < n:
+            self._out = torch.empty(int(n * 1.25) + 1, dtype=torch.float32)
+        out = self._out[:n]
         with torch.inference_mode():
             for i in range(0, n, self.chunk):
                 m = min(self.chunk, n - i)
@@ -103,12 +115,7 @@ class FoldedMLP:
                 for W, Wt, b, act in self.layers:
                     h = self._layer(h, W, Wt, b, act)
                 out[i:i + m] = h[:m].reshape(-1).float().to("cpu")
-        p = out.numpy().astype(np.float64)
-        if scale is not None:
-            p *= scale.numpy()
-        if self.skip:
-            p += x[:, 0]
-        return p
+        return out.numpy()
 
     def _block(self, x):
         """One block in the network's dtype, its rows padded up to a multiple of PAD:

@@ -21,9 +21,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from neuroflip.learn.features import NEEDS, VARIANTS, build_features, build_features_live
+from neuroflip.learn.features import (
+    NEEDS,
+    VARIANTS,
+    LocalInputs,
+    build_features,
+    build_features_live,
+    local_pressure,
+)
 from neuroflip.learn.inference import FoldedMLP
-from neuroflip.learn.model import load_pressure_module
+from neuroflip.learn.model import LOCAL_FLOOR, load_pressure_module
 from neuroflip.learn.units import to_units, unit_scale
 from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.poisson import mass_fix_mode
@@ -61,7 +68,7 @@ class NNSolver(PressureSolver):
     def __init__(self, checkpoint=None, warmup_frames=8, device="cpu", threads=None,
                  max_residual=10.0, fallback="error", pcg_tol=1e-5, features=None,
                  warm_start=False, chunk=32768, precision="fp32", mass_fix=False,
-                 max_courant=None, iterations=1):
+                 max_courant=None, iterations=1, fused_inputs=True):
         path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError("solver.device", device, "cpu (no CUDA device is visible)")
@@ -107,6 +114,10 @@ class NNSolver(PressureSolver):
         self.forward = FoldedMLP(self.net, torch.bfloat16 if self.bf16 else torch.float32,
                                  device, chunk)
         self._x = None  # the features' buffer, reused across steps
+        # a ``local`` network in the loop reads its 21 inputs straight from the system
+        # (learn/features.py: LocalInputs), not from the 36 beta2r features
+        self.fast = bool(fused_inputs) and self.forward.local
+        self._local = LocalInputs(LOCAL_FLOOR) if self.fast else None
         self.device = device
         self.checkpoint = str(path)
         if threads:
@@ -163,8 +174,15 @@ class NNSolver(PressureSolver):
                                   str(e)) from None
         p = None
         t_feat = 0.0
+        fast = self.fast and system.live is not None
         for _ in range(self.iterations):
             ta = time.perf_counter()
+            if fast:
+                x, lscale, p0 = self._local(system, scale, p)
+                t_feat += time.perf_counter() - ta
+                h = self.forward.layers_out(x)
+                p = local_pressure(h, lscale, p0, float(scale), np.empty(len(h)))
+                continue
             x = to_units(self.features(system, p), self.variant, scale)
             t_feat += time.perf_counter() - ta
             p = self.forward(x) if len(x) else np.zeros(0)
