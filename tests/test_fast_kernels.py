@@ -189,3 +189,20 @@ def test_parallel_counting_order_is_the_serial_one():
                                          np.empty((T, ncell), np.int64))
         np.testing.assert_array_equal(start, want_start)
         np.testing.assert_array_equal(order, want)
+
+
+def test_max_speed_is_numpys_to_the_last_bit():
+    """The CFL check's parallel max speed gives numpy's einsum-then-max value exactly (so
+    the same dt and frames), with any thread count, and NaN where a velocity is NaN."""
+    from neuroflip.sim.particles import _max_speed2, max_speed
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 1000, 54321):
+        vel = rng.standard_normal((n, 3)) * rng.random() * 10
+        want = float(np.sqrt(np.max(np.einsum("ij,ij->i", vel, vel))))
+        assert max_speed(vel) == want
+        for T in (1, 2, 3):
+            assert float(np.sqrt(_max_speed2(vel, T))) == want
+        vel[n // 2, 1] = np.nan
+        assert np.isnan(max_speed(vel))
+    assert max_speed(np.zeros((0, 3))) == 0.0

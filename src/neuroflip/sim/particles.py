@@ -151,11 +151,39 @@ def push_out_of_solids(pos, solid_sdf, dx, extent):
             pos[p, 2] = min(max(z + s * gz, eps), extent[2] - eps)
 
 
+@njit(parallel=True, cache=True)
+def _max_speed2(vel, T):
+    """Largest |v|^2 over the particles, per thread's share then over the threads; NaN
+    if any velocity is NaN (as numpy's max)."""
+    n = vel.shape[0]
+    part = np.zeros(T)
+    for t in prange(T):
+        m = 0.0
+        for p in range((t * n) // T, ((t + 1) * n) // T):
+            # (x^2 + z^2) + y^2: the order of numpy's einsum, which this replaced (the
+            # same dt to the last bit, so the same frames)
+            s = (vel[p, 0] * vel[p, 0] + vel[p, 2] * vel[p, 2]) + vel[p, 1] * vel[p, 1]
+            if not s <= m:  # larger, or NaN
+                m = s
+                if s != s:
+                    break
+        part[t] = m
+    m = 0.0
+    for t in range(T):
+        if not part[t] <= m:
+            m = part[t]
+            if m != m:
+                break
+    return m
+
+
 def max_speed(vel):
-    """Largest particle speed (m/s); NaN if any velocity is NaN."""
+    """Largest particle speed (m/s); NaN if any velocity is NaN. (One parallel pass: the
+    CFL check runs every substep, and numpy's einsum then max took 1.5 ms of it at 154 k
+    particles.)"""
     if vel.shape[0] == 0:
         return 0.0
-    return float(np.sqrt(np.max(np.einsum("ij,ij->i", vel, vel))))
+    return float(np.sqrt(_max_speed2(vel, numba.get_num_threads())))
 
 
 @njit(parallel=True, cache=True)
