@@ -63,8 +63,11 @@ def test_nn_speed_task_compares_the_network_with_pcg(tmp_path):
     from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT
 
     first = load_pressure_module(str(DEFAULT_CHECKPOINT)).net.net[0]  # 28 (beta2) or 21 in
-    assert first.out_features == 56  # (local: the residual's shape and the geometry)
-    assert r["flops_per_cell"] == 2 * (first.in_features * 56 + 3 * 56 * 56 + 56)
+    h = first.out_features  # (local: the residual's shape and the geometry), 4 layers of h
+    assert h in (27, 56)
+    assert r["flops_per_cell"] == 2 * (first.in_features * h + 3 * h * h + h)
+    assert r["fused_inputs"] and r["cpu"] and isinstance(r["native_bf16"], bool)
+    assert e["ceiling_speedup"] > 0 and "the layers alone would be" in text
     assert r["peak_gflops"] > 0
     assert r["bf16_peak_gflops"] > 0 and r["precision"] in ("fp32", "bf16")
     assert e["speedup"] > 0 and e["features_ns_per_cell"] > 0 and 0 < e[

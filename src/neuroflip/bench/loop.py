@@ -100,9 +100,9 @@ def test_residual(ckpt, path, max_frames=120):
     from neuroflip.io.dataset import list_sims
     from neuroflip.learn.data import FrameDataset, collate_frames
     from neuroflip.learn.model import frame_losses, load_pressure_module
-    from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT
+    from neuroflip.learn.nn_solver import resolve_checkpoint
 
-    m = load_pressure_module(str(ckpt or DEFAULT_CHECKPOINT))
+    m = load_pressure_module(str(resolve_checkpoint(ckpt)))
     ds = FrameDataset([s for s in list_sims(path) if s.split == "test"], m.hparams.features,
                       m.hparams.get("units", "p_hat"))
     idx = np.unique(np.linspace(0, len(ds) - 1, min(len(ds), max_frames)).astype(int))
@@ -119,9 +119,9 @@ def _key(ckpt, what):
     the scene entry or test set it was measured on (PCG: no checkpoint)."""
     ck = [None, None]
     if ckpt is not False:
-        from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT
+        from neuroflip.learn.nn_solver import resolve_checkpoint
 
-        p = Path(ckpt or DEFAULT_CHECKPOINT).resolve()
+        p = resolve_checkpoint(ckpt).resolve()
         ck = [str(p), p.stat().st_mtime if p.exists() else None]
     return {"checkpoint": ck, "what": what}
 

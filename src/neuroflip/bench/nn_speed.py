@@ -38,6 +38,19 @@ def fp32_peak_gflops(n=2048, repeats=5, dtype=None):
     return 2 * n ** 3 / min(ts) / 1e9
 
 
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo), or the platform's processor string."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or "unknown"
+
+
 def mlp_flops_per_cell(module) -> int:
     """Multiply-adds of one forward pass of the pressure MLP, times 2."""
     dim = module.net.net[0].in_features
@@ -48,21 +61,27 @@ def mlp_flops_per_cell(module) -> int:
 def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
     import torch
 
-    from neuroflip.learn.nn_solver import NNSolver
+    from neuroflip.learn.nn_solver import NNSolver, native_bf16
 
     s = cfg.nn_speed
     numba.set_num_threads(max(cfg.thread_counts))
     peak = fp32_peak_gflops()
-    peak16 = fp32_peak_gflops(dtype=torch.bfloat16)
+    # emulated bf16 (no AMX / AVX512-BF16) runs at ~0.3 GFLOP/s: a 2048^2 product would
+    # take a minute a repeat, so there the rate is read off 512^2 products
+    peak16 = fp32_peak_gflops(n=2048 if native_bf16() else 512, dtype=torch.bfloat16)
     _label, ncfg = solver_entry(s.network, cfg)
     nn = solver_from_config(ncfg)
     assert isinstance(nn, NNSolver)
     flops_per_cell = mlp_flops_per_cell(nn.module)
     pcg = PCGSolver(tol=float(cfg.solver.tol))
     out = {"peak_gflops": peak, "bf16_peak_gflops": peak16, "flops_per_cell": flops_per_cell,
-           "precision": nn.precision, "resolutions": {}, "targets": []}
+           "precision": nn.precision, "cpu": cpu_model(), "native_bf16": native_bf16(),
+           "fused_inputs": bool(nn.fast), "resolutions": {}, "targets": []}
+    print(f"CPU: {out['cpu']} (native bf16: {'yes' if out['native_bf16'] else 'no'})")
     print(f"matmul rate here: fp32 {peak:.1f} GFLOP/s, bf16 {peak16:.1f} GFLOP/s; the MLP "
-          f"costs {flops_per_cell} FLOP/cell; the network runs in {nn.precision}")
+          f"costs {flops_per_cell} FLOP/cell; the network runs in {nn.precision}"
+          f"{', inputs fused' if nn.fast else ''}")
+    bf16_note = "" if out["native_bf16"] else " (emulated here)"
     for R in s.resolutions:
         c = cfg.copy()
         OmegaConf.update(c, "resolution", int(R))
@@ -96,13 +115,19 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
         e["forward_gflops"] = rate
         e["forward_fraction_of_peak"] = rate / peak
         e["forward_fraction_of_bf16_peak"] = rate / peak16
+        # the ceiling: the layers alone at the measured matmul rate of the network's dtype,
+        # nothing else (no inputs, no residual check)
+        best = peak16 if nn.precision == "bf16" else peak
+        e["ceiling_speedup"] = e["pcg_ms"] / (flops_per_cell * e["cells"] / (best * 1e9) * 1e3)
         out["resolutions"][str(R)] = e
         print(f"R={R:<4d} grid {e['grid']} FLUID cells {e['cells']:8d}: cold PCG {e['pcg_ms']:8.2f}"
               f" ms  NN {e['nn_ms']:8.2f} ms  -> {e['speedup']:.2f}x  |"
               f" features {e['features_ns_per_cell']:.1f} ns/cell, forward "
               f"{e['forward_ns_per_cell']:.1f} ns/cell = {rate:.0f} GFLOP/s = "
               f"{100 * e['forward_fraction_of_peak']:.1f}% of the fp32 rate, "
-              f"{100 * e['forward_fraction_of_bf16_peak']:.1f}% of the bf16 rate")
+              f"{100 * e['forward_fraction_of_bf16_peak']:.1f}% of the bf16 rate{bf16_note}; "
+              f"at the full {nn.precision} rate the layers alone would be "
+              f"{e['ceiling_speedup']:.2f}x cold PCG")
         if int(R) in SPEED_BOUNDS:
             out["targets"].append(target(f"nn_vs_cold_pcg_{R}", e["speedup"], ">=",
                                          SPEED_BOUNDS[int(R)]))
@@ -112,6 +137,10 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
         print(f"R={R:<4d} whole step, median ms per frame: PCG {e['pcg_step_ms']:.1f} "
               f"(solve {e['pcg_solve_ms']:.1f}), NN {e['nn_step_ms']:.1f} "
               f"(solve {e['nn_solve_ms']:.1f})")
+        for label in ("pcg", "nn"):
+            st = e[f"{label}_stage_ms"]
+            print(f"         {label}: {e[f'{label}_substeps_per_frame']:g} substeps/frame; "
+                  + "  ".join(f"{k} {v:.1f}" for k, v in sorted(st.items())))
         out["targets"].append(target(f"nn_step_over_pcg_step_R{R}", e["ratio"], "<=", 0.8))
     return out
 
@@ -131,8 +160,13 @@ def whole_step(cfg, ncfg, R):
             m, _ = measure_run(c, R, max(cfg.thread_counts), warm, int(cfg.nn_speed.step_frames))
         except SimulationError as e:  # a raw network that blows up: say so, measure nothing
             print(f"R={R} whole step with {label}: {e}")
-            m = {"step_ms": float("nan"), "solve_ms": float("nan")}
+            m = {"step_ms": float("nan"), "solve_ms": float("nan"), "stage_ms": {},
+                 "substeps_per_frame": float("nan")}
         res[f"{label}_step_ms"] = m["step_ms"]
         res[f"{label}_solve_ms"] = m["solve_ms"]
+        # where the rest goes: the network's flow takes its own substeps, and the volume
+        # correction moves its particles by a second (loose) solve (sim.volume_mode=auto)
+        res[f"{label}_stage_ms"] = m["stage_ms"]
+        res[f"{label}_substeps_per_frame"] = m["substeps_per_frame"]
     res["ratio"] = res["nn_step_ms"] / res["pcg_step_ms"]
     return res

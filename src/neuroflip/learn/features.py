@@ -109,18 +109,24 @@ def _features(code, cells, flags, p_prev, div, phi, u_star, u_prev, out):
 _CODES = {"beta": 0, "beta1": 1, "beta2": 2, "beta2r": 2}
 
 
+@njit(inline="always", cache=True)
+def _stencil_residual(pp, nbr, diag, d_hat, c):
+    """d_hat - L pp at FLUID cell c, in float64 (pp's values promoted)."""
+    s = -diag[c] * pp[c]
+    for d in range(6):
+        m = nbr[c, d]
+        if m >= 0:
+            s += pp[m]
+    return d_hat[c] - s
+
+
 @njit(cache=True)
 def _residual_columns(pp, nbr, diag, d_hat, col, r, out):
     """out[:, col:col+8] = the residual r = d_hat - L pp at each cell and its six
     neighbours (0 where not FLUID), and diag; pp, d_hat, diag per FLUID cell, r scratch."""
     n = pp.shape[0]
     for c in range(n):
-        s = -diag[c] * pp[c]
-        for d in range(6):
-            m = nbr[c, d]
-            if m >= 0:
-                s += pp[m]
-        r[c] = d_hat[c] - s
+        r[c] = _stencil_residual(pp, nbr, diag, d_hat, c)
     for c in range(n):
         out[c, col] = r[c]
         for d in range(6):
@@ -245,6 +251,14 @@ LOCAL_PHI_COL = 13  # local input columns: 0-6 the residual / its rms, 7-12 O_1.
 #                     13-19 phi_0..phi_6, 20 diag_0
 
 
+@njit(inline="always", cache=True)
+def _solid_or_beyond(flags, a, b, e, lo, hi):
+    """O of cell (a, b, e): 1 where SOLID or beyond the crop [lo, hi), else 0."""
+    if a < lo[0] or a >= hi[0] or b < lo[1] or b >= hi[1] or e < lo[2] or e >= hi[2]:
+        return np.float32(1.0)
+    return np.float32(1.0) if flags[a, b, e] == SOLID else np.float32(0.0)
+
+
 @njit(parallel=True, cache=True)
 def _local_inputs_live(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale, floor,
                        r, out, lscale, p0):
@@ -255,14 +269,10 @@ def _local_inputs_live(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scal
     then to_units, value for value)."""
     n = cells.shape[0]
     for c in prange(n):
-        s = -diag[c] * pp[c]
-        for d in range(6):
-            m = nbr[c, d]
-            if m >= 0:
-                s += pp[m]
-        r[c] = np.float32(d_hat[c] - s) * inv_scale
+        r[c] = np.float32(_stencil_residual(pp, nbr, diag, d_hat, c)) * inv_scale
+    l0, l1, l2, h0, h1, h2 = lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
     for c in prange(n):
-        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        i, j, k = np.int64(cells[c, 0]), np.int64(cells[c, 1]), np.int64(cells[c, 2])
         r0 = r[c]
         out[c, 0] = r0
         ss = r0 * r0
@@ -271,14 +281,20 @@ def _local_inputs_live(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scal
             rd = r[m] if m >= 0 else np.float32(0.0)
             out[c, 1 + d] = rd
             ss += rd * rd
-            a, b, e = _neighbour(i, j, k, d)
-            if lo[0] <= a < hi[0] and lo[1] <= b < hi[1] and lo[2] <= e < hi[2]:
-                out[c, 7 + d] = 1.0 if flags[a, b, e] == SOLID else 0.0
-            else:  # beyond the crop: SOLID
-                out[c, 7 + d] = 1.0
-            out[c, LOCAL_PHI_COL + 1 + d] = phi[min(max(a, lo[0]), hi[0] - 1),
-                                                min(max(b, lo[1]), hi[1] - 1),
-                                                min(max(e, lo[2]), hi[2] - 1)]
+        # the six neighbours unrolled (a loop over d through _neighbour ran 2x slower)
+        out[c, 7] = _solid_or_beyond(flags, i - 1, j, k, lo, hi)
+        out[c, 8] = _solid_or_beyond(flags, i + 1, j, k, lo, hi)
+        out[c, 9] = _solid_or_beyond(flags, i, j - 1, k, lo, hi)
+        out[c, 10] = _solid_or_beyond(flags, i, j + 1, k, lo, hi)
+        out[c, 11] = _solid_or_beyond(flags, i, j, k - 1, lo, hi)
+        out[c, 12] = _solid_or_beyond(flags, i, j, k + 1, lo, hi)
+        f = LOCAL_PHI_COL + 1  # phi beyond the crop: the edge's, repeated
+        out[c, f] = phi[max(i - 1, l0), j, k]
+        out[c, f + 1] = phi[min(i + 1, h0 - 1), j, k]
+        out[c, f + 2] = phi[i, max(j - 1, l1), k]
+        out[c, f + 3] = phi[i, min(j + 1, h1 - 1), k]
+        out[c, f + 4] = phi[i, j, max(k - 1, l2)]
+        out[c, f + 5] = phi[i, j, min(k + 1, h2 - 1)]
         sc = np.sqrt(ss / np.float32(7.0)) + floor
         for d in range(7):
             out[c, d] = out[c, d] / sc

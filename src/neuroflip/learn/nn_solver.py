@@ -36,7 +36,27 @@ from neuroflip.sim.errors import ConfigError, SimulationError
 from neuroflip.sim.poisson import mass_fix_mode
 from neuroflip.sim.solvers import PCGSolver, PressureSolver, SolveResult
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "nn_default.ckpt"
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+DEFAULT_CHECKPOINT = ASSETS / "nn_default.ckpt"
+
+
+def carried_networks() -> list[str]:
+    """Names of the networks the package carries beside the shipped one (assets/nn_NAME.ckpt)."""
+    return sorted(p.stem[3:] for p in ASSETS.glob("nn_*.ckpt") if p != DEFAULT_CHECKPOINT)
+
+
+def resolve_checkpoint(checkpoint) -> Path:
+    """The checkpoint file of ``solver.checkpoint``: null = the shipped network; a path;
+    or the name of another network the package carries (``local56``: the shipped one
+    before 2026-12-17, assets/nn_local56.ckpt) where no such file exists."""
+    if not checkpoint:
+        return DEFAULT_CHECKPOINT
+    path = Path(checkpoint)
+    named = ASSETS / f"nn_{checkpoint}.ckpt"
+    if not path.exists() and path.suffix == "" and path.name == str(checkpoint) \
+            and named.is_file():
+        return named
+    return path
 PRECISIONS = ("fp32", "bf16")
 
 
@@ -69,7 +89,7 @@ class NNSolver(PressureSolver):
                  max_residual=10.0, fallback="error", pcg_tol=1e-5, features=None,
                  warm_start=False, chunk=32768, precision="fp32", mass_fix=False,
                  max_courant=None, iterations=1, fused_inputs=True):
-        path = Path(checkpoint) if checkpoint else DEFAULT_CHECKPOINT
+        path = resolve_checkpoint(checkpoint)
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError("solver.device", device, "cpu (no CUDA device is visible)")
         try:

@@ -123,8 +123,13 @@ def parse_solver(entry: str, nn_opts: dict):
         ckpt = None if spec == "nn" else spec
         name = label or ("nn" if ckpt is None else Path(spec).parent.parent.name or Path(spec).stem)
         return name, {"name": "nn", "checkpoint": ckpt, **net}
+    from neuroflip.learn.nn_solver import carried_networks
+
+    if spec in carried_networks():  # another network the package carries (local56)
+        return label or spec, {"name": "nn", "checkpoint": spec, **net}
     raise ConfigError("solvers", entry, f"one of {list(CLASSICAL)}, nn, guarded[@PATH], "
-                      "hybrid[@PATH], or a path to a .ckpt (optionally LABEL:SPEC)")
+                      f"hybrid[@PATH], a path to a .ckpt or a carried network "
+                      f"({', '.join(carried_networks())}) (optionally LABEL:SPEC)")
 
 
 def solver_entry(entry: str, cfg: DictConfig):
