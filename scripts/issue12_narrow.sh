@@ -1,14 +1,18 @@
 #!/usr/bin/env bash
-# Issue 12's network experiment: the shipped `local` network at half its width (28 wide,
-# model.width_mult=1.3333, a quarter of the layers' FLOP per cell), one change, the same
-# recipe, data and seed as scripts/train_default_network.sh. Then
-#   - in the loop on issue 13's six scenes (neuroflip-bench task=loop), as shipped and with
-#     the two inference options, beside PCG and the shipped network (their runs are reused
-#     from OUT13's scenes where scripts/issue13_acceptance.sh left them);
+# Issue 12's network experiment: the 56-wide `local` network (shipped until 2026-12-17, now
+# solver.checkpoint=local56) at half its width, 27 wide (model.width_mult=1.3333 of 21
+# inputs; the runs' label says narrow28), a quarter of the layers' FLOP per cell: one
+# change, the same recipe, data and seed as scripts/train_default_network.sh. Then
+#   - in the loop on issue 13's six scenes and tank_off at particle seeds 1 and 2
+#     (neuroflip-bench task=loop), as is and with the two inference options, beside PCG
+#     and the wide network (their runs are reused from OUT13 where
+#     scripts/issue13_acceptance.sh left them; the committed tables' `shipped` rows are the
+#     wide network's, run before the switch; a rerun labels them local56);
 #   - its speed on identical systems (neuroflip-bench task=nn_speed, no whole-step part),
-#     the shipped network measured in the same way just before it.
-# Writes docs/figures/issue12_narrow{,_speed}.md and issue12_narrow_volume.png.
-#   bash scripts/issue12_narrow.sh    # ~8 min of training and ~25 min of runs here (2 cores)
+#     the wide network measured in the same way just before it.
+# The 27-wide network is the one shipped since (assets/nn_default.ckpt).
+# Writes docs/figures/issue12_narrow{,_seeds,_speed}.md and issue12_narrow_volume.png.
+#   bash scripts/issue12_narrow.sh    # ~8 min of training and ~35 min of runs here (2 cores)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin
@@ -27,23 +31,31 @@ if [ ! -f "$RUN/metrics.json" ]; then
 fi
 CKPT=$(python3 -c "import json;print(json.load(open('$RUN/metrics.json'))['best_checkpoint'])")
 mkdir -p "$OUT"
-if [ -d "$OUT13/scenes/runs" ] && [ ! -d "$OUT/scenes/runs" ]; then
-  mkdir -p "$OUT/scenes" && cp -r "$OUT13/scenes/runs" "$OUT/scenes/"
-fi
-NETS="+loop.networks={shipped: null, shipped_it2: {checkpoint: null, iterations: 2}, \
+for d in scenes seeds; do
+  if [ -d "$OUT13/$d/runs" ] && [ ! -d "$OUT/$d/runs" ]; then
+    mkdir -p "$OUT/$d" && cp -r "$OUT13/$d/runs" "$OUT/$d/"
+  fi
+done
+NETS="+loop.networks={local56: local56, local56_it2: {checkpoint: local56, iterations: 2}, \
 narrow28: $CKPT, narrow28_it2: {checkpoint: $CKPT, iterations: 2}}"
 $PY/neuroflip-bench task=loop "$NETS" 'loop.mass_fix=[false,true]' hydra.run.dir="$OUT/scenes" \
   | tee "$OUT/scenes.log"
+T="scene: reciprocating_tank, resolution: 40, frames: 300"
+$PY/neuroflip-bench task=loop "$NETS" 'loop.mass_fix=[false,true]' \
+  "loop.scenes=[{name: tank_off_s1, $T, sim: {volume_correction: false, jitter: 1.0, seed: 1}}, \
+{name: tank_off_s2, $T, sim: {volume_correction: false, jitter: 1.0, seed: 2}}]" \
+  hydra.run.dir="$OUT/seeds" | tee "$OUT/seeds.log"
 SPEED='nn_speed.step_resolutions=[]'
-$PY/neuroflip-bench task=nn_speed "$SPEED" hydra.run.dir="$OUT/speed_shipped" \
-  | tee "$OUT/speed_shipped.log"
+$PY/neuroflip-bench task=nn_speed "$SPEED" nn_speed.network=local56 \
+  hydra.run.dir="$OUT/speed_shipped" | tee "$OUT/speed_shipped.log"
 $PY/neuroflip-bench task=nn_speed "$SPEED" nn_speed.network="$CKPT" \
   hydra.run.dir="$OUT/speed_narrow28" | tee "$OUT/speed_narrow28.log"
 mkdir -p docs/figures
 cp "$OUT/scenes/loop.md" docs/figures/issue12_narrow.md
+cp "$OUT/seeds/loop.md" docs/figures/issue12_narrow_seeds.md
 cp "$OUT/scenes/loop_volume.png" docs/figures/issue12_narrow_volume.png
 {
-  echo "# The shipped network (56 wide) and narrow28 (28 wide) on identical systems"
+  echo "# The 56-wide local (shipped, then) and narrow28 (27 wide) on identical systems"
   echo
   echo "\`neuroflip-bench task=nn_speed 'nn_speed.step_resolutions=[]' [nn_speed.network=...]\`"
   for n in shipped narrow28; do
@@ -55,4 +67,5 @@ cp "$OUT/scenes/loop_volume.png" docs/figures/issue12_narrow_volume.png
     echo '```'
   done
 } > docs/figures/issue12_narrow_speed.md
-grep -h "^target:" "$OUT/scenes.log" "$OUT/speed_shipped.log" "$OUT/speed_narrow28.log"
+grep -h "^target:" "$OUT/scenes.log" "$OUT/seeds.log" "$OUT/speed_shipped.log" \
+  "$OUT/speed_narrow28.log"

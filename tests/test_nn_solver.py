@@ -402,3 +402,23 @@ def test_fused_local_inputs_give_the_feature_path_frames(compose_sim_cfg):
     np.testing.assert_allclose(got_scale, want_scale, rtol=3e-7)
     np.testing.assert_allclose(got[:, :7], want[:, :7], rtol=3e-7, atol=1e-6)
     assert NNSolver(fused_inputs=True, checkpoint=None).fast  # the shipped network: local
+
+
+def test_named_networks_the_package_carries(tmp_path, monkeypatch):
+    """solver.checkpoint=local56: the network shipped before 2026-12-17 (56 wide), carried
+    beside the shipped one (27 wide, issue 12); a file of that name wins over the asset."""
+    from neuroflip.learn.nn_solver import ASSETS, resolve_checkpoint
+
+    assert resolve_checkpoint(None) == DEFAULT_CHECKPOINT
+    assert resolve_checkpoint("local56") == ASSETS / "nn_local56.ckpt"
+    wide, narrow = NNSolver(checkpoint="local56"), NNSolver()
+    assert wide.module.net.net[0].out_features == 56
+    assert narrow.module.net.net[0].out_features == 27  # width_mult 1.3333 of 21 inputs
+    assert wide.fast and narrow.fast and wide.name == "nn:nn_local56"
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "local56").write_text("not a checkpoint")
+    assert resolve_checkpoint("local56").resolve() == (tmp_path / "local56").resolve()
+    with pytest.raises(ConfigError, match="solver.checkpoint"):
+        NNSolver(checkpoint="local56")  # the file here, not the asset
+    with pytest.raises(ConfigError, match="solver.checkpoint"):
+        NNSolver(checkpoint="no_such_network")
