@@ -245,7 +245,7 @@ def build_features_live(variant, system, out=None):
 # The layers of a ``local`` network read only beta2r's residual columns (over their rms)
 # and its geometry (learn/model.py: LOCAL_R, LOCAL_GEOMETRY), and the skip adds p_prev_0
 # back: 22 of the 36 columns. Building all 36, scaling the pressure-like ones (to_units)
-# and gathering the 21 (local_inputs) cost 3x the kernel below at R = 80.
+# and gathering the 21 (local_inputs) cost 5.3 ms at R = 80, the kernel below 0.6.
 
 LOCAL_PHI_COL = 13  # local input columns: 0-6 the residual / its rms, 7-12 O_1..O_6,
 #                     13-19 phi_0..phi_6, 20 diag_0
@@ -330,7 +330,6 @@ class LocalInputs:
             self.r = np.empty(m, np.float32)
             self.lscale = np.empty(m, np.float32)
             self.p0 = np.empty(m, np.float32)
-            self.p = np.empty(m, np.float64)
 
     def __call__(self, system, scale, p_prev=None):
         """(inputs, lscale, p0) of a system's FLUID cells from its grids; ``p_prev`` (per

@@ -57,6 +57,8 @@ def resolve_checkpoint(checkpoint) -> Path:
             and named.is_file():
         return named
     return path
+
+
 PRECISIONS = ("fp32", "bf16")
 
 
