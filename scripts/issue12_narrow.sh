@@ -38,13 +38,7 @@ for d in scenes seeds; do
 done
 NETS="+loop.networks={local56: local56, local56_it2: {checkpoint: local56, iterations: 2}, \
 narrow28: $CKPT, narrow28_it2: {checkpoint: $CKPT, iterations: 2}}"
-$PY/neuroflip-bench task=loop "$NETS" 'loop.mass_fix=[false,true]' hydra.run.dir="$OUT/scenes" \
-  | tee "$OUT/scenes.log"
-T="scene: reciprocating_tank, resolution: 40, frames: 300"
-$PY/neuroflip-bench task=loop "$NETS" 'loop.mass_fix=[false,true]' \
-  "loop.scenes=[{name: tank_off_s1, $T, sim: {volume_correction: false, jitter: 1.0, seed: 1}}, \
-{name: tank_off_s2, $T, sim: {volume_correction: false, jitter: 1.0, seed: 2}}]" \
-  hydra.run.dir="$OUT/seeds" | tee "$OUT/seeds.log"
+bash scripts/acceptance_loop.sh "$NETS" "$OUT"
 SPEED='nn_speed.step_resolutions=[]'
 $PY/neuroflip-bench task=nn_speed "$SPEED" nn_speed.network=local56 \
   hydra.run.dir="$OUT/speed_shipped" | tee "$OUT/speed_shipped.log"

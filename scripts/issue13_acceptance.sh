@@ -15,14 +15,7 @@ cd "$(dirname "$0")/.."
 PY=.venv/bin
 OUT=${OUT:-outputs/i13f}
 NETS='+loop.networks={shipped: null, shipped_it2: {checkpoint: null, iterations: 2}}'
-mkdir -p "$OUT"
-$PY/neuroflip-bench task=loop "$NETS" 'loop.mass_fix=[false,true]' hydra.run.dir="$OUT/scenes" \
-  | tee "$OUT/scenes.log"
-T="scene: reciprocating_tank, resolution: 40, frames: 300"
-$PY/neuroflip-bench task=loop "$NETS" 'loop.mass_fix=[false,true]' \
-  "loop.scenes=[{name: tank_off_s1, $T, sim: {volume_correction: false, jitter: 1.0, seed: 1}}, \
-{name: tank_off_s2, $T, sim: {volume_correction: false, jitter: 1.0, seed: 2}}]" \
-  hydra.run.dir="$OUT/seeds" | tee "$OUT/seeds.log"
+bash scripts/acceptance_loop.sh "$NETS" "$OUT"
 mkdir -p docs/figures
 cp "$OUT/scenes/loop.md" docs/figures/issue13_acceptance.md
 cp "$OUT/seeds/loop.md" docs/figures/issue13_acceptance_seeds.md
