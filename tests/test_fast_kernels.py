@@ -202,7 +202,7 @@ def test_max_speed_is_numpys_to_the_last_bit():
         want = float(np.sqrt(np.max(np.einsum("ij,ij->i", vel, vel))))
         assert max_speed(vel) == want
         for T in (1, 2, 3):
-            assert float(np.sqrt(_max_speed2(vel, T))) == want
+            assert float(np.sqrt(np.max(_max_speed2(vel, T)))) == want
         vel[n // 2, 1] = np.nan
         assert np.isnan(max_speed(vel))
     assert max_speed(np.zeros((0, 3))) == 0.0

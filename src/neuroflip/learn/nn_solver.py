@@ -52,10 +52,8 @@ def resolve_checkpoint(checkpoint) -> Path:
     if not checkpoint:
         return DEFAULT_CHECKPOINT
     path = Path(checkpoint)
-    named = ASSETS / f"nn_{checkpoint}.ckpt"
-    if not path.exists() and path.suffix == "" and path.name == str(checkpoint) \
-            and named.is_file():
-        return named
+    if not path.exists() and str(checkpoint) in carried_networks():
+        return ASSETS / f"nn_{checkpoint}.ckpt"
     return path
 
 

@@ -153,8 +153,8 @@ def push_out_of_solids(pos, solid_sdf, dx, extent):
 
 @njit(parallel=True, cache=True)
 def _max_speed2(vel, T):
-    """Largest |v|^2 over the particles, per thread's share then over the threads; NaN
-    if any velocity is NaN (as numpy's max)."""
+    """Largest |v|^2 of each thread's share of the particles (T,); NaN in a share with a
+    NaN velocity."""
     n = vel.shape[0]
     part = np.zeros(T)
     for t in prange(T):
@@ -168,13 +168,7 @@ def _max_speed2(vel, T):
                 if s != s:
                     break
         part[t] = m
-    m = 0.0
-    for t in range(T):
-        if not part[t] <= m:
-            m = part[t]
-            if m != m:
-                break
-    return m
+    return part
 
 
 def max_speed(vel):
@@ -183,7 +177,7 @@ def max_speed(vel):
     particles.)"""
     if vel.shape[0] == 0:
         return 0.0
-    return float(np.sqrt(_max_speed2(vel, numba.get_num_threads())))
+    return float(np.sqrt(np.max(_max_speed2(vel, numba.get_num_threads()))))
 
 
 @njit(parallel=True, cache=True)
