@@ -110,3 +110,92 @@ def box_cell(key, lo, by, bz):
     mask = (np.int64(1) << KEY_BITS) - 1
     return ((((key >> (2 * KEY_BITS)) - lo[0]) * by + (((key >> KEY_BITS) & mask) - lo[1])) * bz
             + ((key & mask) - lo[2]))
+
+
+# ------------------------------------------------------------------ flat, unsigned indexing
+# The particle kernels' samples and splats read and write a C-ordered grid through its
+# flat view at an unsigned offset: numba checks every signed index for a negative value
+# (wraparound), three times a corner with 3-d indices, which cost the hot loops 20-40% of
+# their time. Same corners, same weights, same order of operations: the same numbers.
+@njit(inline="always", cache=True)
+def base_frac_u(g, n):
+    """``base_frac`` with the index as uint64."""
+    b, f = base_frac(g, n)
+    return np.uint64(b), f
+
+
+@njit(inline="always", cache=True)
+def strides_u(nx, ny, nz):
+    """The (x, y) strides, in elements, of a C-ordered (nx, ny, nz) grid, as uint64."""
+    return np.uint64(ny * nz), np.uint64(nz)
+
+
+@njit(inline="always", cache=True)
+def sample_flat(f, b, s0, s1, fx, fy, fz):
+    """``sample`` at flat offset b (corner (i, j, k)) of the flat grid f of strides
+    (s0, s1, 1): the same nested lerps."""
+    one = np.uint64(1)
+    c00 = f[b] * (1.0 - fx) + f[b + s0] * fx
+    c10 = f[b + s1] * (1.0 - fx) + f[b + s0 + s1] * fx
+    c01 = f[b + one] * (1.0 - fx) + f[b + s0 + one] * fx
+    c11 = f[b + s1 + one] * (1.0 - fx) + f[b + s0 + s1 + one] * fx
+    c0 = c00 * (1.0 - fy) + c10 * fy
+    c1 = c01 * (1.0 - fy) + c11 * fy
+    return c0 * (1.0 - fz) + c1 * fz
+
+
+@njit(inline="always", cache=True)
+def sample_pair_flat(f, g, b, s0, s1, fx, fy, fz):
+    """``sample_pair`` at flat offset b of two flat grids of strides (s0, s1, 1): the same
+    eight weights, summed in the same order."""
+    one = np.uint64(1)
+    gx = 1.0 - fx
+    gy = 1.0 - fy
+    gz = 1.0 - fz
+    w000 = gx * gy * gz
+    w100 = fx * gy * gz
+    w010 = gx * fy * gz
+    w110 = fx * fy * gz
+    w001 = gx * gy * fz
+    w101 = fx * gy * fz
+    w011 = gx * fy * fz
+    w111 = fx * fy * fz
+    b1 = b + s0
+    b2 = b + s1
+    b3 = b1 + s1
+    a = (f[b] * w000 + f[b1] * w100 + f[b2] * w010 + f[b3] * w110 + f[b + one] * w001
+         + f[b1 + one] * w101 + f[b2 + one] * w011 + f[b3 + one] * w111)
+    c = (g[b] * w000 + g[b1] * w100 + g[b2] * w010 + g[b3] * w110 + g[b + one] * w001
+         + g[b1 + one] * w101 + g[b2 + one] * w011 + g[b3 + one] * w111)
+    return a, c
+
+
+@njit(inline="always", cache=True)
+def mac_bases(x, y, z, inv_dx, nx, ny, nz):
+    """A world point's lower indices and fractions on the MAC grid of nx x ny x nz cells:
+    (i, fx) on the faces (offset 0) and (ci, cfx) at the centres (offset 1/2) of each
+    axis, indices as uint64, in the order (i, j, k, ci, cj, ck) then the fractions."""
+    gx = x * inv_dx
+    gy = y * inv_dx
+    gz = z * inv_dx
+    i, fx = base_frac_u(gx - 0.0, nx + 1)
+    j, fy = base_frac_u(gy - 0.0, ny + 1)
+    k, fz = base_frac_u(gz - 0.0, nz + 1)
+    ci, cfx = base_frac_u(gx - 0.5, nx)
+    cj, cfy = base_frac_u(gy - 0.5, ny)
+    ck, cfz = base_frac_u(gz - 0.5, nz)
+    return i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz
+
+
+@njit(inline="always", cache=True)
+def sample_velocity_flat(uf, vf, wf, x, y, z, inv_dx, nx, ny, nz):
+    """``sample_velocity`` through the grids' flat views (uf, vf, wf of an nx x ny x nz
+    MAC grid)."""
+    i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(x, y, z, inv_dx, nx, ny, nz)
+    s0, s1 = strides_u(nx + 1, ny, nz)
+    a = sample_flat(uf, i * s0 + cj * s1 + ck, s0, s1, fx, cfy, cfz)
+    s0, s1 = strides_u(nx, ny + 1, nz)
+    b = sample_flat(vf, ci * s0 + j * s1 + ck, s0, s1, cfx, fy, cfz)
+    s0, s1 = strides_u(nx, ny, nz + 1)
+    c = sample_flat(wf, ci * s0 + cj * s1 + k, s0, s1, cfx, cfy, fz)
+    return a, b, c

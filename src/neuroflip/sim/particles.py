@@ -4,8 +4,16 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from neuroflip.sim.interp import cell_key, gradient, sample, sample_velocity
-from neuroflip.sim.transfer import flip_update
+from neuroflip.sim.interp import (
+    cell_key,
+    gradient,
+    mac_bases,
+    sample,
+    sample_pair_flat,
+    sample_velocity,
+    sample_velocity_flat,
+    strides_u,
+)
 
 
 def seed_particles(liquid_mask_fn, solid, dx, rng, jitter=1.0, surface_band=0.0):
@@ -97,34 +105,49 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     the PIC value G2P already took. Also writes each particle's new cell
     (``interp.cell_key``) into ``key`` and the new
     positions' per-thread (min, max) into bounds (T, 2, 3), for the next step's sort and
-    active box."""
+    active box. The grids are read through their flat views (``interp.sample_flat``): the
+    same numbers as ``g2p`` then ``advect``."""
     inv_dx = 1.0 / dx
     eps = 1e-4 * dx
     r = flip_ratio
     T = bounds.shape[0]
     n = pos.shape[0]
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    uf, vf, wf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
+    uof, vof, wof = u_old.reshape(-1), v_old.reshape(-1), w_old.reshape(-1)
+    su0, su1 = strides_u(nx + 1, ny, nz)
+    sv0, sv1 = strides_u(nx, ny + 1, nz)
+    sw0, sw1 = strides_u(nx, ny, nz + 1)
     for t in prange(T):
-        for a in range(3):
-            bounds[t, 0, a] = np.inf
-            bounds[t, 1, a] = -np.inf
+        l0, l1, l2 = np.inf, np.inf, np.inf
+        h0, h1, h2 = -np.inf, -np.inf, -np.inf
         for p in range((t * n) // T, ((t + 1) * n) // T):
             x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
-            pu, pv, pw = flip_update(vel, p, u, v, w, u_old, v_old, w_old, x, y, z, inv_dx, r)
-            nxp, nyp, nzp = _midpoint_step(pos, gone, p, u, v, w, x, y, z, pu, pv, pw, dt,
-                                           inv_dx, eps, extent, open_mask)
-            key[p] = cell_key(nxp, nyp, nzp, inv_dx, shape[0], shape[1], shape[2])
-            if nxp < bounds[t, 0, 0]:
-                bounds[t, 0, 0] = nxp
-            if nxp > bounds[t, 1, 0]:
-                bounds[t, 1, 0] = nxp
-            if nyp < bounds[t, 0, 1]:
-                bounds[t, 0, 1] = nyp
-            if nyp > bounds[t, 1, 1]:
-                bounds[t, 1, 1] = nyp
-            if nzp < bounds[t, 0, 2]:
-                bounds[t, 0, 2] = nzp
-            if nzp > bounds[t, 1, 2]:
-                bounds[t, 1, 2] = nzp
+            i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(x, y, z, inv_dx, nx,
+                                                                       ny, nz)
+            pu, ou = sample_pair_flat(uf, uof, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
+            pv, ov = sample_pair_flat(vf, vof, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
+            pw, ow = sample_pair_flat(wf, wof, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
+            vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
+            vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
+            vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
+            # the RK2 midpoint step (_midpoint_step)
+            a, b, c = sample_velocity_flat(uf, vf, wf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
+                                           z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
+            out = False
+            nxp, o = _keep_inside(x + dt * a, eps, extent[0] - eps, open_mask[0], open_mask[1])
+            out |= o
+            nyp, o = _keep_inside(y + dt * b, eps, extent[1] - eps, open_mask[2], open_mask[3])
+            out |= o
+            nzp, o = _keep_inside(z + dt * c, eps, extent[2] - eps, open_mask[4], open_mask[5])
+            out |= o
+            pos[p, 0], pos[p, 1], pos[p, 2] = nxp, nyp, nzp
+            gone[p] = out
+            key[p] = cell_key(nxp, nyp, nzp, inv_dx, nx, ny, nz)
+            l0, l1, l2 = min(l0, nxp), min(l1, nyp), min(l2, nzp)
+            h0, h1, h2 = max(h0, nxp), max(h1, nyp), max(h2, nzp)
+        bounds[t, 0, 0], bounds[t, 0, 1], bounds[t, 0, 2] = l0, l1, l2
+        bounds[t, 1, 0], bounds[t, 1, 1], bounds[t, 1, 2] = h0, h1, h2
 
 
 @njit(parallel=True, cache=True)

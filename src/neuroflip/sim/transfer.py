@@ -10,16 +10,16 @@ that a cell's particles are neighbours in memory and every stage that reads or w
 the grid through them touches memory in order. A particle splats into the cells and
 faces of its own cell and the ones beside it, so slabs of at least two cells along x
 whose particles are splatted in two colours (even slabs, then odd) never write the same
-place at once: one set of box buffers, no per-thread copies to sum. ``flip_update``
+place at once: one set of box buffers, no per-thread copies to sum. G2P
 samples u and u_old with the same weights (the FLIP update is u - u_old, linear in
-both), so no du grids are made.
+both), so no du grids are made (``particles.g2p_advect``).
 """
 
 import numba
 import numpy as np
 from numba import njit, prange
 
-from neuroflip.sim.interp import base_frac, box_cell, cell_key, sample_pair, sample_velocity
+from neuroflip.sim.interp import base_frac, box_cell, cell_key, mac_bases, sample_velocity
 
 
 @njit(inline="always", cache=True)
@@ -304,86 +304,94 @@ def slab_chunks(start, bshape, parts):
 
 
 @njit(inline="always", cache=True)
-def _splat_flat(buf, sb0, sb1, g0, g1, g2, n0, n1, n2, o0, o1, o2, value):
-    """Trilinear splat of one sample into an interleaved (weight, weight * value) buffer,
-    flat, of box strides (sb0, sb1, 1) times 2."""
-    i, fx = base_frac(g0, n0)
-    j, fy = base_frac(g1, n1)
-    k, fz = base_frac(g2, n2)
-    b = 2 * ((i - o0) * sb0 + (j - o1) * sb1 + (k - o2))
+def _splat_flat(buf, b, di, dj, fx, fy, fz, value):
+    """Trilinear splat of one sample into an interleaved (weight, weight * value) flat
+    buffer at offset b (its corner), strides (di, dj, 2) in elements, unsigned (see
+    ``interp.sample_flat``)."""
+    one = np.uint64(1)
+    two = np.uint64(2)
+    three = np.uint64(3)
     gx = 1.0 - fx
     gy = 1.0 - fy
     gz = 1.0 - fz
-    di = 2 * sb0
-    dj = 2 * sb1
     w = gx * gy * gz
     buf[b] += w
-    buf[b + 1] += w * value
+    buf[b + one] += w * value
     w = gx * gy * fz
-    buf[b + 2] += w
-    buf[b + 3] += w * value
+    buf[b + two] += w
+    buf[b + three] += w * value
     w = gx * fy * gz
     buf[b + dj] += w
-    buf[b + dj + 1] += w * value
+    buf[b + dj + one] += w * value
     w = gx * fy * fz
-    buf[b + dj + 2] += w
-    buf[b + dj + 3] += w * value
+    buf[b + dj + two] += w
+    buf[b + dj + three] += w * value
     b += di
     w = fx * gy * gz
     buf[b] += w
-    buf[b + 1] += w * value
+    buf[b + one] += w * value
     w = fx * gy * fz
-    buf[b + 2] += w
-    buf[b + 3] += w * value
+    buf[b + two] += w
+    buf[b + three] += w * value
     w = fx * fy * gz
     buf[b + dj] += w
-    buf[b + dj + 1] += w * value
+    buf[b + dj + one] += w * value
     w = fx * fy * fz
-    buf[b + dj + 2] += w
-    buf[b + dj + 3] += w * value
+    buf[b + dj + two] += w
+    buf[b + dj + three] += w * value
 
 
 @njit(parallel=True, cache=True)
 def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu, bv, bw, dens,
                    cnt, pmass):
     """Splat the particles in ``order`` chunk by chunk of x-slabs (``edges``), even chunks
-    then odd ones; bu/bv/bw: flat interleaved face buffers of the box, dens/cnt: box cells."""
+    then odd ones; bu/bv/bw: flat interleaved face buffers of the box, dens/cnt: flat box
+    cells. Each particle's face and centre indices and fractions are found once
+    (``interp.mac_bases``) for its four splats."""
     nx, ny, nz = shape[0], shape[1], shape[2]
-    o0, o1, o2 = lo[0], lo[1], lo[2]
+    o0, o1, o2 = np.uint64(lo[0]), np.uint64(lo[1]), np.uint64(lo[2])
     by, bz = bshape[1], bshape[2]
     plane = by * bz
     nch = edges.shape[0] - 1
+    two = np.uint64(2)
+    # element strides of the box buffers: u (bx+1, by, bz, 2), v (bx, by+1, bz, 2),
+    # w (bx, by, bz+1, 2), cells (bx, by, bz)
+    su0, su1 = np.uint64(2 * by * bz), np.uint64(2 * bz)
+    sv0, sv1 = np.uint64(2 * (by + 1) * bz), np.uint64(2 * bz)
+    sw0, sw1 = np.uint64(2 * by * (bz + 1)), np.uint64(2 * (bz + 1))
+    sc0, sc1 = np.uint64(by * bz), np.uint64(bz)
+    one = np.uint64(1)
     for colour in range(2):
         for c in prange((nch - colour + 1) // 2):
             ch = 2 * c + colour
             for q in range(start[edges[ch] * plane], start[edges[ch + 1] * plane]):
                 p = order[q]
-                gx = pos[p, 0] * inv_dx
-                gy = pos[p, 1] * inv_dx
-                gz = pos[p, 2] * inv_dx
-                _splat_flat(bu, by * bz, bz, gx, gy - 0.5, gz - 0.5, nx + 1, ny, nz, o0, o1, o2,
+                i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(
+                    pos[p, 0], pos[p, 1], pos[p, 2], inv_dx, nx, ny, nz)
+                i, j, k, ci, cj, ck = i - o0, j - o1, k - o2, ci - o0, cj - o1, ck - o2
+                _splat_flat(bu, i * su0 + cj * su1 + two * ck, su0, su1, fx, cfy, cfz,
                             vel[p, 0])
-                _splat_flat(bv, (by + 1) * bz, bz, gx - 0.5, gy, gz - 0.5, nx, ny + 1, nz, o0,
-                            o1, o2, vel[p, 1])
-                _splat_flat(bw, by * (bz + 1), bz + 1, gx - 0.5, gy - 0.5, gz, nx, ny, nz + 1,
-                            o0, o1, o2, vel[p, 2])
-                ci, fx = base_frac(gx - 0.5, nx)
-                cj, fy = base_frac(gy - 0.5, ny)
-                ck, fz = base_frac(gz - 0.5, nz)
-                ci -= o0
-                cj -= o1
-                ck -= o2
-                for a in range(2):
-                    wx = fx if a else 1.0 - fx
-                    for b in range(2):
-                        wy = fy if b else 1.0 - fy
-                        for e in range(2):
-                            wz = fz if e else 1.0 - fz
-                            dens[ci + a, cj + b, ck + e] += wx * wy * wz * pmass
-                ii = min(max(int(gx), 0), nx - 1) - o0
-                jj = min(max(int(gy), 0), ny - 1) - o1
-                kk = min(max(int(gz), 0), nz - 1) - o2
-                cnt[ii, jj, kk] += 1
+                _splat_flat(bv, ci * sv0 + j * sv1 + two * ck, sv0, sv1, cfx, fy, cfz,
+                            vel[p, 1])
+                _splat_flat(bw, ci * sw0 + cj * sw1 + two * k, sw0, sw1, cfx, cfy, fz,
+                            vel[p, 2])
+                # the cell-centred volume fraction (the level set's source)
+                b = ci * sc0 + cj * sc1 + ck
+                gx, gy, gz = 1.0 - cfx, 1.0 - cfy, 1.0 - cfz
+                dens[b] += gx * gy * gz * pmass
+                dens[b + one] += gx * gy * cfz * pmass
+                dens[b + sc1] += gx * cfy * gz * pmass
+                dens[b + sc1 + one] += gx * cfy * cfz * pmass
+                b += sc0
+                dens[b] += cfx * gy * gz * pmass
+                dens[b + one] += cfx * gy * cfz * pmass
+                dens[b + sc1] += cfx * cfy * gz * pmass
+                dens[b + sc1 + one] += cfx * cfy * cfz * pmass
+                # the occupancy count: the particle's own cell
+                ii = np.uint64(min(max(int(pos[p, 0] * inv_dx), 0), nx - 1)) - o0
+                jj = np.uint64(min(max(int(pos[p, 1] * inv_dx), 0), ny - 1)) - o1
+                kk = np.uint64(min(max(int(pos[p, 2] * inv_dx), 0), nz - 1)) - o2
+                cnt[ii * sc0 + jj * sc1 + kk] += 1
 
 
 @njit(parallel=True, cache=True)
@@ -446,7 +454,8 @@ def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buf
     bu, bv, bw, dens, cnt = (buffers or SplatBuffers()).get(bx, by, bz)
     edges = slab_chunks(start, hi - lo, 8 * numba.get_num_threads())
     _splat_ordered(pos, vel, order, 1.0 / dx, np.asarray(shape, np.int64), lo, hi - lo, start,
-                   edges, bu.reshape(-1), bv.reshape(-1), bw.reshape(-1), dens, cnt, pmass)
+                   edges, bu.reshape(-1), bv.reshape(-1), bw.reshape(-1), dens.reshape(-1),
+                   cnt.reshape(-1), pmass)
     u, v, w, valid_u, valid_v, valid_w, density, count = out
     _reduce_interleaved(bu, u, valid_u, lo)
     _reduce_interleaved(bv, v, valid_v, lo)
@@ -458,16 +467,3 @@ def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125, buffers=Non
     """``p2g`` for particles already in cell order (gathered through ``cell_order``)."""
     p2g_ordered(pos, vel, start, np.arange(pos.shape[0], dtype=np.int32), dx, shape, lo, hi,
                 out, pmass, buffers)
-
-
-@njit(inline="always", cache=True)
-def flip_update(vel, p, u, v, w, u_old, v_old, w_old, x, y, z, inv_dx, r):
-    """Particle p's PIC/FLIP velocity from the grids at (x, y, z); returns the PIC value
-    (u, v, w sampled there)."""
-    pu, ou = sample_pair(u, u_old, x, y, z, inv_dx, 0.0, 0.5, 0.5)
-    pv, ov = sample_pair(v, v_old, x, y, z, inv_dx, 0.5, 0.0, 0.5)
-    pw, ow = sample_pair(w, w_old, x, y, z, inv_dx, 0.5, 0.5, 0.0)
-    vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
-    vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
-    vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
-    return pu, pv, pw
