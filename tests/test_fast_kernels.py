@@ -206,3 +206,31 @@ def test_max_speed_is_numpys_to_the_last_bit():
         vel[n // 2, 1] = np.nan
         assert np.isnan(max_speed(vel))
     assert max_speed(np.zeros((0, 3))) == 0.0
+
+
+@pytest.mark.parametrize("scene", ["dam_break", "dam_obstacles"])
+def test_surface_only_level_set_gives_the_same_frames(scene):
+    """A PCG run sweeps phi only where it is read: the same frames, bit for bit, as a run
+    that sweeps every step (a frame record's capture), and the same phi once read."""
+    cfg = compose("simulate", [f"scene={scene}", "resolution=16", "frames=12"])
+    lazy, full = build_simulation(cfg), build_simulation(cfg)
+    full.full_phi = True
+    assert not lazy.full_phi
+    for _ in range(12):
+        a, b = lazy.advance_frame(), full.advance_frame()
+        assert lazy._phi_pending and not full._phi_pending
+        assert {k: a[k] for k in a if "ms" not in k} == {k: b[k] for k in b if "ms" not in k}
+    np.testing.assert_array_equal(lazy.pos, full.pos)
+    np.testing.assert_array_equal(lazy.vel, full.vel)
+    assert not np.array_equal(lazy._phi, full._phi)  # the unswept cells hold +-band
+    np.testing.assert_array_equal(np.sign(lazy._phi), np.sign(full._phi))
+    np.testing.assert_array_equal(lazy.phi, full.phi)  # swept when read
+    assert not lazy._phi_pending
+
+
+def test_a_network_or_a_frame_record_gets_every_distance():
+    cfg = compose("simulate", ["scene=dam_break", "resolution=16"])
+    assert not build_simulation(cfg).full_phi
+    assert build_simulation(cfg, capture={"phi"}).full_phi
+    assert build_simulation(compose("simulate", ["scene=dam_break", "resolution=16",
+                                                 "solver=nn"])).full_phi

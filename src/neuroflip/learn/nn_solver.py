@@ -82,6 +82,7 @@ class NNSolver(PressureSolver):
     # the features are read from the simulator's grids (PoissonSystem.live); a system
     # without them (a stored frame) needs the crops of the frame record instead
     needs = frozenset()
+    reads_phi = True  # (phi_0..phi_6 of every FLUID cell)
     CROPS = frozenset({"p_prev", "phi", "u_star", "u_prev"})
     embeddable = False
 

@@ -362,9 +362,13 @@ def _write_signed(phi, lo, ind, dist):
                 phi[lo[0] + i, lo[1] + j, lo[2] + k] = d if ind[i, j, k] > 0.0 else -d
 
 
-def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None):
+def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=True):
     """The fast path of ``signed_distance``: ``ind`` is the indicator over the box at
-    ``lo``; writes phi over the box in place (the caller keeps ``band`` elsewhere)."""
+    ``lo``; writes phi over the box in place (the caller keeps ``band`` elsewhere).
+
+    ``sweep=False`` writes the seeds only (the cells beside the surface, the same values)
+    and +-band, with the same sign, everywhere else: what the step itself reads of phi
+    (``surface_phi``)."""
     shape = ind.shape
     if min(shape) <= 0:
         return phi
@@ -373,6 +377,9 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None):
     state = np.empty(shape, np.uint8)
     far = np.empty(shape, np.int32)
     _seed_box(ind, float(band), keep_outside, dist, state, far)
+    if not sweep:
+        _write_signed(phi, np.asarray(lo, np.int64), ind, dist)
+        return phi
     _city_block(far)
     rlo = np.empty(shape[:2], np.int32)
     rhi = np.empty(shape[:2], np.int32)
@@ -389,9 +396,10 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None):
     return phi
 
 
-def liquid_level_set_into(phi, density, lo, hi, band, fit="splat", thin=False):
+def liquid_level_set_into(phi, density, lo, hi, band, fit="splat", thin=False, sweep=True):
     """``liquid_level_set`` written into ``phi`` over the box [lo, hi) (phi must already
-    hold ``band`` outside it): the simulation's path, with no full-grid temporaries."""
+    hold ``band`` outside it): the simulation's path, with no full-grid temporaries.
+    ``sweep=False``: the surface cells only (``signed_distance_box``)."""
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
     shape = tuple(int(x) for x in np.maximum(hi - lo, 0))
@@ -399,7 +407,7 @@ def liquid_level_set_into(phi, density, lo, hi, band, fit="splat", thin=False):
         return phi
     ind = np.empty(shape)
     _box_indicator(density, lo, hi, fit == "linear", ind)
-    return signed_distance_box(ind, lo, band, thin, phi)
+    return signed_distance_box(ind, lo, band, thin, phi, sweep=sweep)
 
 
 SURFACE_FITS = ("splat", "linear")

@@ -67,7 +67,13 @@ class Simulation:
         self.valid = [np.zeros(g.face_shape(a), np.uint8) for a in range(3)]
         self.density = np.zeros(shape)
         self.count = np.zeros(shape, np.int32)
-        self.phi = np.full(shape, float(params.band))
+        self._phi = np.full(shape, float(params.band))
+        # the level set's distances beyond the surface cells are read by no stage of the
+        # step: only the network's inputs (a solver with reads_phi), a frame record
+        # (capture "phi") and readers of the ``phi`` property between steps (meshes,
+        # renders, benches) use them. Without the first two, the fast path's step builds
+        # the surface cells only and ``phi`` sweeps the rest when it is read.
+        self._phi_pending = False
         self.p_prev = np.zeros(shape)
         self.dt_prev = None
         self.solid_sdf = (levelset.solid_distance(init.solid, params.band) * self.dx
@@ -76,6 +82,7 @@ class Simulation:
         self.lo = np.zeros(3, np.int64)
         self.hi = np.zeros(3, np.int64)
         self.capture = frozenset(capture) | frozenset(getattr(solver, "needs", ()))
+        self.full_phi = "phi" in self.capture or bool(getattr(solver, "reads_phi", True))
         self.time = 0.0
         self.frame = 0
         self.steps = 0
@@ -107,6 +114,23 @@ class Simulation:
         self.volume0 = self.volume()
 
     # ------------------------------------------------------------ helpers
+    @property
+    def phi(self):
+        """phi_hat (cells, negative inside the liquid) of the last step: the distances out
+        to ``band`` (swept now, the first time they are read after a step that built the
+        surface cells only)."""
+        if self._phi_pending:
+            self._phi_pending = False
+            p = self.params
+            levelset.liquid_level_set_into(self._phi, self.density, self.lo, self.hi, p.band,
+                                           p.surface_fit, p.thin_sheets)
+        return self._phi
+
+    @phi.setter
+    def phi(self, value):
+        self._phi = value
+        self._phi_pending = False
+
     @contextmanager
     def _timed(self, stage):
         t0 = time.perf_counter()
@@ -131,7 +155,7 @@ class Simulation:
         sl = boundary.box_slices(old_lo, old_hi)
         self.density[sl] = 0.0
         self.count[sl] = 0
-        self.phi[sl] = self.params.band
+        self._phi[sl] = self.params.band
         self.flags[sl] = self.base_flags[sl]
 
     def _clear_outside(self, old_lo, old_hi):
@@ -148,11 +172,12 @@ class Simulation:
             sl = tuple(slice(l, h) for l, h in zip(lo, hi))
             self.density[sl] = 0.0
             self.count[sl] = 0
-            self.phi[sl] = self.params.band
+            self._phi[sl] = self.params.band
             self.flags[sl] = self.base_flags[sl]
 
     # ------------------------------------------------------------ stages
     def _transfer_to_grid(self):
+        self._phi_pending = False  # (the step rebuilds phi from the new density)
         self._update_box()
         out = (*self.u, *self.valid, self.density, self.count)
         if not self.fast:
@@ -185,13 +210,15 @@ class Simulation:
     def _build_level_set(self):
         p = self.params
         if self.fast:  # phi already holds band outside the box (_update_box)
-            levelset.liquid_level_set_into(self.phi, self.density, self.lo, self.hi, p.band,
-                                           p.surface_fit, p.thin_sheets)
+            levelset.liquid_level_set_into(self._phi, self.density, self.lo, self.hi, p.band,
+                                           p.surface_fit, p.thin_sheets, sweep=self.full_phi)
+            self._phi_pending = not self.full_phi
         else:
             self.phi = levelset.liquid_level_set(self.density, self.lo, self.hi, p.band,
                                                  p.surface_fit, p.thin_sheets)
+        # (the sign of phi, and its value at the surface cells: the same without sweeps)
         if self.params.free_surface == "ghost":
-            boundary.unmark_outside(self.flags, self.phi, self.lo, self.hi)
+            boundary.unmark_outside(self.flags, self._phi, self.lo, self.hi)
 
     def _extrapolate(self, after_projection, u=None, valid=None):
         """Fill the faces beyond the liquid from the known ones; ``u``, ``valid``: other
@@ -236,13 +263,13 @@ class Simulation:
         ghost = self.params.free_surface == "ghost"
         vc = self.params.volume_correction
         s = poisson.assemble(self.flags, self.lo, self.hi, self.open_mask, *self.u, dt,
-                             self.dx, self.params.rho, phi=self.phi if ghost else None,
+                             self.dx, self.params.rho, phi=self._phi if ghost else None,
                              density=self.density if vc else None,
                              stiffness=self.params.volume_stiffness if vc else 0.0,
                              volume_mode=self.volume_mode)
         s.frame = self.frame
         s.gravity = float(self.params.gravity)
-        s.live = {"p_prev": self.p_prev, "phi": self.phi, "flags": self.flags, "u": self.u,
+        s.live = {"p_prev": self.p_prev, "phi": self._phi, "flags": self.flags, "u": self.u,
                   "u_old": u_old}
         # extras are crops to the active box, which holds every FLUID cell and its
         # neighbours (but at the grid's own sides, beyond which lies SOLID or AIR)
@@ -251,7 +278,7 @@ class Simulation:
         if "p_prev" in need:
             s.extras["p_prev"] = self.p_prev[sl]
         if "phi" in need:
-            s.extras["phi"] = self.phi[sl]
+            s.extras["phi"] = self._phi[sl]
         if "u_star" in need:
             s.extras["u_star"] = cell_centred_box(*self.u, self.lo, self.hi, dt / self.dx)
         if "u_prev" in need:
@@ -473,7 +500,10 @@ class Simulation:
         return row
 
     def volume(self):
-        return float(levelset.volume_fraction(self.phi).sum() * self.dx ** 3)
+        # a cell beyond the surface cells has |phi| >= 1/sqrt(3) > 1/2 (an eikonal update
+        # adds that much to its smallest neighbour), so a fraction of 0 or 1 whether swept
+        # or not: no sweep is needed for the volume
+        return float(levelset.volume_fraction(self._phi).sum() * self.dx ** 3)
 
     def kinetic_energy(self):
         m = self.params.rho * self.dx ** 3 / 8.0

@@ -41,6 +41,9 @@ class PressureSolver:
 
     name = "base"
     needs: frozenset = frozenset()
+    # whether it reads the level set's distances away from the surface (the simulator's
+    # live phi); without such a reader the step sweeps the surface cells only
+    reads_phi = False
     warm_start = False
     # whether it solves to a tolerance (sim.volume_mode=auto corrects the volume through
     # the velocity for such a solver, by moving the particles for any other)
