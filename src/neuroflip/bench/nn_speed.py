@@ -76,11 +76,12 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
     pcg = PCGSolver(tol=float(cfg.solver.tol))
     out = {"peak_gflops": peak, "bf16_peak_gflops": peak16, "flops_per_cell": flops_per_cell,
            "precision": nn.precision, "cpu": cpu_model(), "native_bf16": native_bf16(),
-           "fused_inputs": bool(nn.fast), "resolutions": {}, "targets": []}
+           "fused_inputs": bool(nn.fast), "engine": nn.engine, "resolutions": {},
+           "targets": []}
     print(f"CPU: {out['cpu']} (native bf16: {'yes' if out['native_bf16'] else 'no'})")
     print(f"matmul rate here: fp32 {peak:.1f} GFLOP/s, bf16 {peak16:.1f} GFLOP/s; the MLP "
-          f"costs {flops_per_cell} FLOP/cell; the network runs in {nn.precision}"
-          f"{', inputs fused' if nn.fast else ''}")
+          f"costs {flops_per_cell} FLOP/cell; the network runs in {nn.precision} on "
+          f"{nn.engine}{', inputs fused' if nn.fast else ''}")
     bf16_note = "" if out["native_bf16"] else " (emulated here)"
     for R in s.resolutions:
         c = cfg.copy()

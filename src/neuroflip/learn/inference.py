@@ -10,7 +10,8 @@ the output is read back as fp32. On the CPU, a linear layer and its ReLU run as 
 oneDNN matmul with the bias and the ReLU as post-ops (``mkldnn._linear_pointwise``,
 the kernel torch.compile's CPU backend emits for the same pattern) where this torch
 has it: in bf16 here that saves a third of the forward pass, the separate bias and
-ReLU passes over the activations.
+ReLU passes over the activations. ``engine="numba"`` runs the fp32 layers as one
+blocked kernel instead (``learn/cpu_mlp.py``), which the solver picks on the CPU.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import torch
 from torch import nn
 
 PAD = 1024  # block rows are padded to a multiple of this (see FoldedMLP._block)
+ENGINES = ("torch", "numba")
 
 # activations applied in place (the rest call their module)
 _IN_PLACE = {nn.ReLU: torch.relu_, nn.Identity: None}
@@ -57,7 +59,8 @@ def fold(mlp) -> list[tuple[torch.Tensor, torch.Tensor, object]]:
 class FoldedMLP:
     """Callable: float32 (n, dim) numpy features -> float64 (n,) p_hat."""
 
-    def __init__(self, mlp, dtype=torch.float32, device="cpu", chunk=16384, fused=None):
+    def __init__(self, mlp, dtype=torch.float32, device="cpu", chunk=16384, fused=None,
+                 engine="torch"):
         self.dtype, self.device, self.chunk = dtype, device, max(1, int(chunk))
         if fused is None:
             fused = device == "cpu" and dtype == torch.bfloat16 and _fused_linear_available(dtype)
@@ -69,6 +72,17 @@ class FoldedMLP:
             W = W.to(device, dtype)
             self.layers.append((W.contiguous(), W.t().contiguous(), b.to(device, dtype), fn))
         self._out = torch.empty(0)
+        # engine numba: the fp32 layers as one blocked CPU kernel (learn/cpu_mlp.py)
+        if engine not in ENGINES:
+            raise ValueError(f"engine {engine!r}: one of {ENGINES}")
+        self.cpu = None
+        if engine == "numba":
+            from neuroflip.learn.cpu_mlp import CpuMLP
+
+            if dtype != torch.float32 or device != "cpu":
+                raise ValueError("the numba engine runs fp32 on the CPU")
+            self.cpu = CpuMLP(self.layers)
+        self.engine = engine
         # model.target=delta: the change of p_prev (feature column 0) is predicted; local:
         # that change over the residual's local scale, from local_inputs (learn/model.py)
         self.skip = bool(getattr(mlp, "skip", False))
@@ -108,6 +122,8 @@ class FoldedMLP:
         if self._out.shape[0] < n:
             self._out = torch.empty(int(n * 1.25) + 1, dtype=torch.float32)
         out = self._out[:n]
+        if self.cpu is not None:
+            return self.cpu(xt.numpy() if isinstance(xt, torch.Tensor) else x, out.numpy())
         with torch.inference_mode():
             for i in range(0, n, self.chunk):
                 m = min(self.chunk, n - i)

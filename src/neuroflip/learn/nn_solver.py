@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from neuroflip.learn.cpu_mlp import supports as cpu_mlp_supports
 from neuroflip.learn.features import (
     NEEDS,
     VARIANTS,
@@ -29,7 +30,7 @@ from neuroflip.learn.features import (
     build_features_live,
     local_pressure,
 )
-from neuroflip.learn.inference import FoldedMLP
+from neuroflip.learn.inference import ENGINES, FoldedMLP
 from neuroflip.learn.model import LOCAL_FLOOR, load_pressure_module
 from neuroflip.learn.units import to_units, unit_scale
 from neuroflip.sim.errors import ConfigError, SimulationError
@@ -89,7 +90,7 @@ class NNSolver(PressureSolver):
     def __init__(self, checkpoint=None, warmup_frames=8, device="cpu", threads=None,
                  max_residual=10.0, fallback="error", pcg_tol=1e-5, features=None,
                  warm_start=False, chunk=32768, precision="fp32", mass_fix=False,
-                 max_courant=None, iterations=1, fused_inputs=True):
+                 max_courant=None, iterations=1, fused_inputs=True, engine="auto"):
         path = resolve_checkpoint(checkpoint)
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError("solver.device", device, "cpu (no CUDA device is visible)")
@@ -132,8 +133,18 @@ class NNSolver(PressureSolver):
         self.bf16 = precision == "bf16" and (device.startswith("cuda") or native_bf16())
         self.precision = "bf16" if self.bf16 else "fp32"
         self.net = self.module.net.to(device).eval()
-        self.forward = FoldedMLP(self.net, torch.bfloat16 if self.bf16 else torch.float32,
-                                 device, chunk)
+        dtype = torch.bfloat16 if self.bf16 else torch.float32
+        # the forward pass: torch's layers, or (auto, on the CPU in fp32) one numba kernel
+        # (learn/cpu_mlp.py: 1.2-1.3x torch's fp32 on this machine's 27-wide network)
+        if engine not in ("auto", *ENGINES):
+            raise ConfigError("solver.engine", engine, f"auto or one of {list(ENGINES)}")
+        fits = device == "cpu" and not self.bf16 and cpu_mlp_supports(
+            FoldedMLP(self.net, dtype, device, chunk).layers)
+        if engine == "numba" and not fits:
+            raise ConfigError("solver.engine", engine, "torch or auto: the numba engine runs "
+                              "fp32 on the CPU, equal-width ReLU layers and one linear output")
+        self.engine = "numba" if (engine == "numba" or (engine == "auto" and fits)) else "torch"
+        self.forward = FoldedMLP(self.net, dtype, device, chunk, engine=self.engine)
         self._x = None  # the features' buffer, reused across steps
         # a ``local`` network in the loop reads its 21 inputs straight from the system
         # (learn/features.py: LocalInputs), not from the 36 beta2r features

@@ -1,0 +1,132 @@
+"""The folded pressure MLP's forward pass as one numba kernel for the CPU, fp32.
+
+torch's fp32 path runs each linear layer as an MKL GEMM and each ReLU as another pass:
+on the shipped network's 27-wide layers those passes over the (cells, 27) activations,
+not the FLOPs, bound it (17-26% of the GEMM rate on this 2-core machine). Here each
+thread takes blocks of BLOCK cells and runs every layer on the block with its
+activations transposed, (width, BLOCK), in a few kB that stay in L1: a layer's output
+for BLOCK cells is one vector loop (AVX2: 8 cells a lane) whose dot product over the
+layer's inputs is unrolled at compile time (the widths are literal arguments, so a
+kernel is compiled, and cached, per network shape), the bias and the ReLU applied in
+registers. The same weights and order of the sums as a plain loop; fastmath lets LLVM
+fuse the multiply-adds, so it agrees with torch's to float32 round-off (not bit for
+bit: MKL orders its sums its own way).
+
+It takes the networks this project trains (``PressureMLP``: equal hidden widths, ReLU
+between them, one linear output); ``supports`` says whether a folded network is one.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import torch
+from numba import literally, njit, prange, types
+
+BLOCK = 32  # cells a block: 4 AVX2 vectors a row (16 and 64 measured slower here)
+
+
+@njit(inline="always", fastmath=True, cache=True)
+def _dense_relu(W, bias, A, H, ni, nh):
+    """H[:, b] = relu(W @ A[:, b] + bias) for the BLOCK cells of a block (flat,
+    feature-major (ni, BLOCK) -> (nh, BLOCK))."""
+    for o in range(nh):
+        bo = bias[o]
+        for b in range(BLOCK):
+            s = bo
+            for i in range(ni):
+                s += W[o, i] * A[i * BLOCK + b]
+            H[o * BLOCK + b] = s if s > 0.0 else 0.0
+
+
+@njit(parallel=True, fastmath=True, cache=True)
+def _forward(x, W0, b0, Wh, bh, wo, bo, out, T, ni, nh):
+    """out[c] = the MLP of x[c] (float32 (n, ni) -> (n,)): ni -> nh (ReLU), Wh.shape[0]
+    layers nh -> nh (ReLU), nh -> 1; T threads, each a contiguous range of blocks."""
+    literally(ni)
+    literally(nh)
+    n = x.shape[0]
+    nblk = (n + BLOCK - 1) // BLOCK
+    L = Wh.shape[0]
+    for t in prange(T):
+        A = np.zeros(ni * BLOCK, np.float32)
+        H1 = np.empty(nh * BLOCK, np.float32)
+        H2 = np.empty(nh * BLOCK, np.float32)
+        for blk in range((t * nblk) // T, ((t + 1) * nblk) // T):
+            c0 = blk * BLOCK
+            m = min(BLOCK, n - c0)
+            for b in range(m):  # (a last, short block's other columns: the last block's)
+                for i in range(ni):
+                    A[i * BLOCK + b] = x[c0 + b, i]
+            _dense_relu(W0, b0, A, H1, ni, nh)
+            for layer in range(L):
+                if layer % 2 == 0:
+                    _dense_relu(Wh[layer], bh[layer], H1, H2, nh, nh)
+                else:
+                    _dense_relu(Wh[layer], bh[layer], H2, H1, nh, nh)
+            h = H2 if L % 2 == 1 else H1
+            for b in range(m):
+                s = bo
+                for i in range(nh):
+                    s += wo[i] * h[i * BLOCK + b]
+                out[c0 + b] = s
+
+
+def supports(layers) -> bool:
+    """Whether FoldedMLP layers [(W, Wt, b, act)] are this kernel's shape: a first layer
+    and any number of equal hidden layers with ReLU, then one linear output."""
+    if len(layers) < 2:
+        return False
+    nh = layers[0][0].shape[0]
+    *hidden, last = layers
+    return (all(act is torch.relu_ and W.shape[0] == nh for W, _, _, act in hidden)
+            and all(W.shape[1] == nh for W, _, _, _ in hidden[1:])
+            and last[3] is None and tuple(last[0].shape) == (1, nh))
+
+
+class CpuMLP:
+    """Callable: float32 (n, in) numpy inputs, float32 (n,) out -> out (the folded
+    layers' output, as FoldedMLP.layers_out)."""
+
+    def __init__(self, layers):
+        if not supports(layers):
+            raise ValueError("the numba forward takes equal-width ReLU layers and one "
+                             "linear output")
+        f32 = [(W.detach().float().cpu().numpy(), b.detach().float().cpu().numpy())
+               for W, _, b, _ in layers]
+        self.W0, self.b0 = (np.ascontiguousarray(a) for a in f32[0])
+        self.ni, self.nh = int(self.W0.shape[1]), int(self.W0.shape[0])
+        hidden = f32[1:-1]
+        self.Wh = np.ascontiguousarray(np.stack([W for W, _ in hidden]) if hidden else
+                                       np.zeros((0, self.nh, self.nh), np.float32))
+        self.bh = np.ascontiguousarray(np.stack([b for _, b in hidden]) if hidden else
+                                       np.zeros((0, self.nh), np.float32))
+        self.wo = np.ascontiguousarray(f32[-1][0][0])
+        self.bo = np.float32(f32[-1][1][0])
+
+        self._entry = None
+
+    def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+        if x.shape[1] != self.ni:
+            raise ValueError(f"inputs of {x.shape[1]} columns for a network of {self.ni}")
+        if not x.shape[0]:
+            return out
+        args = (np.ascontiguousarray(x, np.float32), self.W0, self.b0, self.Wh, self.bh,
+                self.wo, self.bo, out, int(numba.get_num_threads()), self.ni, self.nh)
+        if self._entry is not None:
+            self._entry(*args)
+            return out
+        _forward(*args)  # compiles (or loads from the cache) the kernel for these widths
+        self._entry = _literal_entry(self.ni, self.nh)
+        return out
+
+
+def _literal_entry(ni, nh):
+    """The compiled ``_forward`` for literal widths (ni, nh), called without the dispatcher:
+    a literal argument sends every dispatcher call through type inference again (120 ms
+    a call here, against 2 ms of work). None if numba keeps its overloads otherwise."""
+    want = (types.literal(ni), types.literal(nh))
+    for sig, cres in _forward.overloads.items():
+        if tuple(sig[-2:]) == want:
+            return cres.entry_point
+    return None
