@@ -59,13 +59,14 @@ def test_nn_speed_task_compares_the_network_with_pcg(tmp_path):
                       "nn_speed.step_resolutions=[16]", "nn_speed.step_frames=2")
     r = json.load(open(out / "nn_speed.json"))
     e = r["resolutions"]["16"]
+    from torch import nn
+
     from neuroflip.learn.model import load_pressure_module
     from neuroflip.learn.nn_solver import DEFAULT_CHECKPOINT
 
-    first = load_pressure_module(str(DEFAULT_CHECKPOINT)).net.net[0]  # 28 (beta2) or 21 in
-    h = first.out_features  # (local: the residual's shape and the geometry), 4 layers of h
-    assert h in (27, 56)
-    assert r["flops_per_cell"] == 2 * (first.in_features * h + 3 * h * h + h)
+    net = load_pressure_module(str(DEFAULT_CHECKPOINT)).net.net
+    lin = [m for m in net if isinstance(m, nn.Linear)]
+    assert r["flops_per_cell"] == 2 * sum(m.in_features * m.out_features for m in lin)
     assert r["fused_inputs"] and r["cpu"] and isinstance(r["native_bf16"], bool)
     assert e["ceiling_speedup"] > 0 and "the layers alone would be" in text
     assert r["peak_gflops"] > 0

@@ -405,16 +405,20 @@ def test_fused_local_inputs_give_the_feature_path_frames(compose_sim_cfg):
 
 
 def test_named_networks_the_package_carries(tmp_path, monkeypatch):
-    """solver.checkpoint=local56: the network shipped before 2026-12-17 (56 wide), carried
-    beside the shipped one (27 wide, issue 12); a file of that name wins over the asset."""
-    from neuroflip.learn.nn_solver import ASSETS, resolve_checkpoint
+    """solver.checkpoint=local56 / narrow28: the networks shipped before (56 wide until
+    2026-12-17; 27 wide with four hidden layers until that day's issue-12 switch to two),
+    carried beside the shipped one; a file of that name wins over the asset."""
+    from neuroflip.learn.nn_solver import ASSETS, carried_networks, resolve_checkpoint
 
     assert resolve_checkpoint(None) == DEFAULT_CHECKPOINT
+    assert carried_networks() == ["local56", "narrow28"]
     assert resolve_checkpoint("local56") == ASSETS / "nn_local56.ckpt"
-    wide, narrow = NNSolver(checkpoint="local56"), NNSolver()
-    assert wide.module.net.net[0].out_features == 56
-    assert narrow.module.net.net[0].out_features == 27  # width_mult 1.3333 of 21 inputs
-    assert wide.fast and narrow.fast and wide.name == "nn:nn_local56"
+    wide, narrow, shipped = (NNSolver(checkpoint="local56"), NNSolver(checkpoint="narrow28"),
+                             NNSolver())
+    linears = [[m.out_features for m in s.module.net.net if isinstance(m, torch.nn.Linear)]
+               for s in (wide, narrow, shipped)]
+    assert linears == [[56] * 4 + [1], [27] * 4 + [1], [27] * 2 + [1]]  # (27: 1.3333 x 21)
+    assert wide.fast and narrow.fast and shipped.fast and wide.name == "nn:nn_local56"
     monkeypatch.chdir(tmp_path)
     (tmp_path / "local56").write_text("not a checkpoint")
     assert resolve_checkpoint("local56").resolve() == (tmp_path / "local56").resolve()
