@@ -10,7 +10,6 @@ from neuroflip.sim.interp import (
     mac_bases,
     sample,
     sample_pair_flat,
-    sample_velocity,
     sample_velocity_flat,
     strides_u,
 )
@@ -67,34 +66,29 @@ def _keep_inside(x, lo, hi, open_lo, open_hi):
     return x, False
 
 
-@njit(inline="always", cache=True)
-def _midpoint_step(pos, gone, p, u, v, w, x, y, z, a, b, c, dt, inv_dx, eps, extent, open_mask):
-    """Particle p from (x, y, z) with velocity (a, b, c) there: the RK2 midpoint step,
-    walls clamped, ``gone`` set past an open side; returns the new position."""
-    a, b, c = sample_velocity(u, v, w, x + 0.5 * dt * a, y + 0.5 * dt * b, z + 0.5 * dt * c,
-                              inv_dx)
-    out = False
-    nxp, o = _keep_inside(x + dt * a, eps, extent[0] - eps, open_mask[0], open_mask[1])
-    out |= o
-    nyp, o = _keep_inside(y + dt * b, eps, extent[1] - eps, open_mask[2], open_mask[3])
-    out |= o
-    nzp, o = _keep_inside(z + dt * c, eps, extent[2] - eps, open_mask[4], open_mask[5])
-    out |= o
-    pos[p, 0], pos[p, 1], pos[p, 2] = nxp, nyp, nzp
-    gone[p] = out
-    return nxp, nyp, nzp
-
-
 @njit(parallel=True, cache=True)
 def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
-    """Midpoint (RK2) advection through the grid velocity; walls clamp, open sides flag ``gone``."""
+    """Midpoint (RK2) advection through the grid velocity; walls clamp, open sides flag
+    ``gone``. The grids are read through their flat views (``interp.sample_flat``): the
+    same numbers as ``sample_velocity`` on the 3-d arrays."""
     inv_dx = 1.0 / dx
     eps = 1e-4 * dx
+    nx, ny, nz = v.shape[0], u.shape[1], u.shape[2]
+    uf, vf, wf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
     for p in prange(pos.shape[0]):
         x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
-        a, b, c = sample_velocity(u, v, w, x, y, z, inv_dx)
-        _midpoint_step(pos, gone, p, u, v, w, x, y, z, a, b, c, dt, inv_dx, eps, extent,
-                       open_mask)
+        a, b, c = sample_velocity_flat(uf, vf, wf, x, y, z, inv_dx, nx, ny, nz)
+        a, b, c = sample_velocity_flat(uf, vf, wf, x + 0.5 * dt * a, y + 0.5 * dt * b,
+                                       z + 0.5 * dt * c, inv_dx, nx, ny, nz)
+        out = False
+        nxp, o = _keep_inside(x + dt * a, eps, extent[0] - eps, open_mask[0], open_mask[1])
+        out |= o
+        nyp, o = _keep_inside(y + dt * b, eps, extent[1] - eps, open_mask[2], open_mask[3])
+        out |= o
+        nzp, o = _keep_inside(z + dt * c, eps, extent[2] - eps, open_mask[4], open_mask[5])
+        out |= o
+        pos[p, 0], pos[p, 1], pos[p, 2] = nxp, nyp, nzp
+        gone[p] = out
 
 
 @njit(parallel=True, cache=True)
@@ -131,7 +125,7 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
             vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
             vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
             vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
-            # the RK2 midpoint step (_midpoint_step)
+            # the RK2 midpoint step (as ``advect``)
             a, b, c = sample_velocity_flat(uf, vf, wf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
                                            z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
             out = False

@@ -148,6 +148,7 @@ class SimParams:
     volume_stiffness: float = 1.0  # the share of a cell's volume error corrected per step
     volume_mode: str = "auto"  # auto | position | velocity: what the correction changes
     volume_tol: float = 0.01  # position: the relative residual of its displacement solve
+    volume_warm_start: bool = True  # position: that solve starts from the last step's answer
     jitter: float = 0.05  # seeding: particles anywhere in their sub-cell (1) .. at its centre (0)
     surface_band: float = 2.0  # seeding: cells below the surface seeded unjittered
     kernels: str = "fast"  # fast | reference: the step's kernels (debug: the previous ones)

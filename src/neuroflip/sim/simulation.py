@@ -344,9 +344,16 @@ class Simulation:
             self._disp = [np.zeros_like(a) for a in self.u]
             self._disp_valid = [np.zeros_like(a) for a in self.valid]
             self._volume_solver = PCGSolver(tol=self.params.volume_tol, max_iters=200)
+            self._q_prev = np.zeros(self.grid.shape)
         q_sys = replace(system, d_hat=-src, position_source=poisson.NO_SOURCE, extras={},
                         live=None)
-        q = self._volume_solver.solve(q_sys).p
+        # sim.volume_warm_start: from the last step's potential (the source changes little
+        # from step to step; a potential is a displacement's, no dt to rescale)
+        x0 = q_sys.from_grid(self._q_prev) if self.params.volume_warm_start else None
+        q = self._volume_solver.solve(q_sys, x0).p
+        if self.params.volume_warm_start:
+            self._q_prev.fill(0.0)
+            poisson.scatter_to_grid(q, q_sys.cells, self._q_prev)
         for a in range(3):
             self._disp[a].fill(0.0)
         poisson.apply_displacement_gradient(q_sys, q, *self._disp, self.open_mask)
