@@ -234,3 +234,36 @@ def test_a_network_or_a_frame_record_gets_every_distance():
     assert build_simulation(cfg, capture={"phi"}).full_phi
     assert build_simulation(compose("simulate", ["scene=dam_break", "resolution=16",
                                                  "solver=nn"])).full_phi
+
+
+def test_flat_advection_is_the_3d_samplers_to_the_bit():
+    """particles.advect reads the grids' flat views: the same positions as the RK2 step
+    through interp.sample_velocity on the 3-d grids, bit for bit."""
+    from numba import njit
+
+    from neuroflip.sim.interp import sample_velocity
+
+    @njit
+    def reference(pos, u, v, w, dx, dt):
+        inv = 1.0 / dx
+        out = pos.copy()
+        for p in range(pos.shape[0]):
+            x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
+            a, b, c = sample_velocity(u, v, w, x, y, z, inv)
+            a, b, c = sample_velocity(u, v, w, x + 0.5 * dt * a, y + 0.5 * dt * b,
+                                      z + 0.5 * dt * c, inv)
+            out[p, 0], out[p, 1], out[p, 2] = x + dt * a, y + dt * b, z + dt * c
+        return out
+
+    rng = np.random.default_rng(17)
+    shape, dx, dt = (9, 7, 5), 0.1, 0.01
+    pos, _ = _particles(rng, 4000, shape, dx)
+    pos = np.clip(pos, 0.2 * dx, np.array(shape) * dx - 0.2 * dx)
+    u = [rng.standard_normal(s) for s in ((10, 7, 5), (9, 8, 5), (9, 7, 6))]
+    want = reference(pos, *u, dx, dt)
+    inside = np.all((want > 1e-4 * dx) & (want < np.array(shape) * dx - 1e-4 * dx), axis=1)
+    got = pos.copy()
+    gone = np.zeros(len(pos), np.bool_)
+    particles.advect(got, *u, dx, dt, np.array(shape) * dx, np.zeros(6, np.uint8), gone)
+    assert inside.mean() > 0.9
+    np.testing.assert_array_equal(got[inside], want[inside])

@@ -117,3 +117,35 @@ def test_auto_volume_mode_follows_the_solver(compose_sim_cfg):
     assert build_simulation(cfg, solver=sweeps).volume_mode == "position"
     cfg = compose_sim_cfg("scene=drop", "resolution=16", "sim.volume_mode=velocity")
     assert build_simulation(cfg, solver=sweeps).volume_mode == "velocity"
+
+
+def test_warm_started_position_solve_keeps_the_volume(compose_sim_cfg):
+    """sim.volume_warm_start (default): the position correction's solve (the network's
+    volume correction) starts from the last step's potential. With the network it meets
+    the same bound in fewer iterations over a run (R = 80: 108 against 150 over 5
+    frames), and the run's volume curve stays within 0.5% of the cold-started one's."""
+    from neuroflip.learn.nn_solver import NNSolver
+    from neuroflip.sim.solvers import PCGSolver
+
+    rows, iters = {}, {}
+    for warm in (True, False):
+        sim = build_simulation(compose_sim_cfg("scene=dam_break", "resolution=24",
+                                               f"sim.volume_warm_start={str(warm).lower()}"),
+                               solver=NNSolver(warmup_frames=2))
+        assert sim.volume_mode == "position"
+        calls = []
+        rows[warm] = [sim.advance_frame() for _ in range(2)]
+        solve = PCGSolver.solve
+
+        def counted(self, system, x0=None, calls=calls, solve=solve):
+            r = solve(self, system, x0)
+            calls.append(r.iterations)
+            return r
+
+        sim._volume_solver.solve = counted.__get__(sim._volume_solver)
+        rows[warm] += [sim.advance_frame() for _ in range(10)]
+        iters[warm] = sum(calls)
+        assert calls and (np.any(sim._q_prev) == warm)
+    assert iters[True] < iters[False]
+    for a, b in zip(rows[True], rows[False]):
+        assert abs(a["volume_ratio"] - b["volume_ratio"]) < 5e-3
