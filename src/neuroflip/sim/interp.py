@@ -64,33 +64,6 @@ def gradient(field, x, y, z, inv_dx, h):
             - sample(field, x, y, z - h, inv_dx, 0.5, 0.5, 0.5))
 
 
-@njit(inline="always", cache=True)
-def sample_pair(f, g, x, y, z, inv_dx, ox, oy, oz):
-    """Trilinear values of two fields of one shape at one point, with shared weights."""
-    nx, ny, nz = f.shape
-    i, fx = base_frac(x * inv_dx - ox, nx)
-    j, fy = base_frac(y * inv_dx - oy, ny)
-    k, fz = base_frac(z * inv_dx - oz, nz)
-    gx = 1.0 - fx
-    gy = 1.0 - fy
-    gz = 1.0 - fz
-    w000 = gx * gy * gz
-    w100 = fx * gy * gz
-    w010 = gx * fy * gz
-    w110 = fx * fy * gz
-    w001 = gx * gy * fz
-    w101 = fx * gy * fz
-    w011 = gx * fy * fz
-    w111 = fx * fy * fz
-    a = (f[i, j, k] * w000 + f[i + 1, j, k] * w100 + f[i, j + 1, k] * w010
-         + f[i + 1, j + 1, k] * w110 + f[i, j, k + 1] * w001 + f[i + 1, j, k + 1] * w101
-         + f[i, j + 1, k + 1] * w011 + f[i + 1, j + 1, k + 1] * w111)
-    b = (g[i, j, k] * w000 + g[i + 1, j, k] * w100 + g[i, j + 1, k] * w010
-         + g[i + 1, j + 1, k] * w110 + g[i, j, k + 1] * w001 + g[i + 1, j, k + 1] * w101
-         + g[i, j + 1, k + 1] * w011 + g[i + 1, j + 1, k + 1] * w111)
-    return a, b
-
-
 KEY_BITS = 21  # cell_key packs i, j, k in 21 bits each (grids up to 2 097 152 cells a side)
 
 
@@ -146,8 +119,9 @@ def sample_flat(f, b, s0, s1, fx, fy, fz):
 
 @njit(inline="always", cache=True)
 def sample_pair_flat(f, g, b, s0, s1, fx, fy, fz):
-    """``sample_pair`` at flat offset b of two flat grids of strides (s0, s1, 1): the same
-    eight weights, summed in the same order."""
+    """Trilinear values of two fields of one shape (f, g: flat, strides (s0, s1, 1)) at flat
+    offset b, with shared weights: the eight corner weights, summed corner by corner
+    (G2P's u and u_old)."""
     one = np.uint64(1)
     gx = 1.0 - fx
     gy = 1.0 - fy

@@ -66,6 +66,22 @@ def _keep_inside(x, lo, hi, open_lo, open_hi):
     return x, False
 
 
+@njit(inline="always", cache=True)
+def _move(pos, gone, p, x, y, z, eps, extent, open_mask):
+    """Particle p to (x, y, z), walls clamped (``_keep_inside``), ``gone`` set past an open
+    side; returns the position it takes."""
+    out = False
+    x, o = _keep_inside(x, eps, extent[0] - eps, open_mask[0], open_mask[1])
+    out |= o
+    y, o = _keep_inside(y, eps, extent[1] - eps, open_mask[2], open_mask[3])
+    out |= o
+    z, o = _keep_inside(z, eps, extent[2] - eps, open_mask[4], open_mask[5])
+    out |= o
+    pos[p, 0], pos[p, 1], pos[p, 2] = x, y, z
+    gone[p] = out
+    return x, y, z
+
+
 @njit(parallel=True, cache=True)
 def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
     """Midpoint (RK2) advection through the grid velocity; walls clamp, open sides flag
@@ -80,15 +96,7 @@ def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
         a, b, c = sample_velocity_flat(uf, vf, wf, x, y, z, inv_dx, nx, ny, nz)
         a, b, c = sample_velocity_flat(uf, vf, wf, x + 0.5 * dt * a, y + 0.5 * dt * b,
                                        z + 0.5 * dt * c, inv_dx, nx, ny, nz)
-        out = False
-        nxp, o = _keep_inside(x + dt * a, eps, extent[0] - eps, open_mask[0], open_mask[1])
-        out |= o
-        nyp, o = _keep_inside(y + dt * b, eps, extent[1] - eps, open_mask[2], open_mask[3])
-        out |= o
-        nzp, o = _keep_inside(z + dt * c, eps, extent[2] - eps, open_mask[4], open_mask[5])
-        out |= o
-        pos[p, 0], pos[p, 1], pos[p, 2] = nxp, nyp, nzp
-        gone[p] = out
+        _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent, open_mask)
 
 
 @njit(parallel=True, cache=True)
@@ -128,15 +136,8 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
             # the RK2 midpoint step (as ``advect``)
             a, b, c = sample_velocity_flat(uf, vf, wf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
                                            z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
-            out = False
-            nxp, o = _keep_inside(x + dt * a, eps, extent[0] - eps, open_mask[0], open_mask[1])
-            out |= o
-            nyp, o = _keep_inside(y + dt * b, eps, extent[1] - eps, open_mask[2], open_mask[3])
-            out |= o
-            nzp, o = _keep_inside(z + dt * c, eps, extent[2] - eps, open_mask[4], open_mask[5])
-            out |= o
-            pos[p, 0], pos[p, 1], pos[p, 2] = nxp, nyp, nzp
-            gone[p] = out
+            nxp, nyp, nzp = _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent,
+                                  open_mask)
             key[p] = cell_key(nxp, nyp, nzp, inv_dx, nx, ny, nz)
             l0, l1, l2 = min(l0, nxp), min(l1, nyp), min(l2, nzp)
             h0, h1, h2 = max(h0, nxp), max(h1, nyp), max(h2, nzp)
