@@ -135,7 +135,7 @@ class NNSolver(PressureSolver):
         self.net = self.module.net.to(device).eval()
         dtype = torch.bfloat16 if self.bf16 else torch.float32
         # the forward pass: torch's layers, or (auto, on the CPU in fp32) one numba kernel
-        # (learn/cpu_mlp.py: 1.2-1.3x torch's fp32 on this machine's 27-wide network)
+        # (learn/cpu_mlp.py: 1.1-1.6x torch's fp32 on this machine's 27-wide networks)
         if engine not in ("auto", *ENGINES):
             raise ConfigError("solver.engine", engine, f"auto or one of {list(ENGINES)}")
         fits = device == "cpu" and not self.bf16 and cpu_mlp_supports(
