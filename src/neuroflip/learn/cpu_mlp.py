@@ -103,8 +103,7 @@ class CpuMLP:
                                        np.zeros((0, self.nh), np.float32))
         self.wo = np.ascontiguousarray(f32[-1][0][0])
         self.bo = np.float32(f32[-1][1][0])
-
-        self._entry = None
+        self._entry = None  # the compiled kernel, once the first call has made it
 
     def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
         if x.shape[1] != self.ni:

@@ -368,7 +368,7 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=Tr
 
     ``sweep=False`` writes the seeds only (the cells beside the surface, the same values)
     and +-band, with the same sign, everywhere else: what the step itself reads of phi
-    (``surface_phi``)."""
+    (``Simulation.phi`` sweeps the rest when it is read)."""
     shape = ind.shape
     if min(shape) <= 0:
         return phi
