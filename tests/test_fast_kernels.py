@@ -214,8 +214,8 @@ def test_surface_only_level_set_gives_the_same_frames(scene):
     that sweeps every step (a frame record's capture), and the same phi once read."""
     cfg = compose("simulate", [f"scene={scene}", "resolution=16", "frames=12"])
     lazy, full = build_simulation(cfg), build_simulation(cfg)
-    full.full_phi = True
-    assert not lazy.full_phi
+    full.phi_sweep = True
+    assert lazy.phi_sweep is False
     for _ in range(12):
         a, b = lazy.advance_frame(), full.advance_frame()
         assert lazy._phi_pending and not full._phi_pending
@@ -228,12 +228,64 @@ def test_surface_only_level_set_gives_the_same_frames(scene):
     assert not lazy._phi_pending
 
 
-def test_a_network_or_a_frame_record_gets_every_distance():
+def test_a_network_gets_the_inside_and_a_frame_record_every_distance():
     cfg = compose("simulate", ["scene=dam_break", "resolution=16"])
-    assert not build_simulation(cfg).full_phi
-    assert build_simulation(cfg, capture={"phi"}).full_phi
-    assert build_simulation(compose("simulate", ["scene=dam_break", "resolution=16",
-                                                 "solver=nn"])).full_phi
+    assert build_simulation(cfg).phi_sweep is False
+    assert build_simulation(cfg, capture={"phi"}).phi_sweep is True
+    nn = compose("simulate", ["scene=dam_break", "resolution=16", "solver=nn"])
+    assert build_simulation(nn).phi_sweep == "inside"
+    assert build_simulation(nn, capture={"phi"}).phi_sweep is True
+
+
+def test_the_inside_sweep_is_the_full_sweep_inside():
+    """sweep="inside" gives the full sweep's distances, bit for bit, at every cell inside
+    the liquid and at the seeds beside the surface; +band at the other cells outside."""
+    from neuroflip.sim.levelset import _box_indicator, signed_distance_box
+
+    rng = np.random.default_rng(5)
+    for trial in range(3):
+        n = (23, 17, 19)
+        x, y, z = np.meshgrid(*(np.arange(m) for m in n), indexing="ij")
+        # a wavy pool with a few blobs and holes: inside and outside regions of every shape
+        h = 7 + 3 * np.sin(0.4 * x + trial) * np.cos(0.3 * z)
+        dens = np.clip(h - y + 0.5, 0, 1) + 0.0
+        for _ in range(6):
+            c = rng.uniform(0, 1, 3) * n
+            r = rng.uniform(1.5, 4)
+            blob = np.clip(r - np.sqrt((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2), 0, 1)
+            dens = np.abs(dens - blob) if rng.random() < 0.5 else np.maximum(dens, blob)
+        lo = np.zeros(3, np.int64)
+        ind = np.empty(n)
+        _box_indicator(dens, lo, np.asarray(n, np.int64), False, ind)
+        full = signed_distance_box(ind, lo, 5.0, True, np.full(n, 5.0))
+        inside = signed_distance_box(ind, lo, 5.0, True, np.full(n, 5.0), sweep="inside")
+        seeds = signed_distance_box(ind, lo, 5.0, True, np.full(n, 5.0), sweep=False)
+        seed = np.abs(seeds) < 5.0
+        keep = (ind <= 0) | seed
+        assert (ind <= 0).sum() > 100 and (~keep).sum() > 100
+        np.testing.assert_array_equal(inside[keep], full[keep])
+        assert np.all(inside[~keep] == 5.0)
+        assert not np.array_equal(inside, full)  # the outside was not swept
+        for T in (1, 2):  # the pipelined sweep on any thread count
+            again = signed_distance_box(ind, lo, 5.0, True, np.full(n, 5.0), threads=T,
+                                        sweep="inside")
+            np.testing.assert_array_equal(again, inside)
+
+
+def test_a_network_run_sweeping_the_inside_gives_the_same_frames():
+    """The network's step sweeps the liquid's side only: the same frames, bit for bit, as
+    a run that sweeps every distance, and the same phi once read."""
+    cfg = compose("simulate", ["scene=dam_break", "resolution=16", "frames=12", "solver=nn",
+                               "solver.warmup_frames=4"])
+    lazy, full = build_simulation(cfg), build_simulation(cfg)
+    full.phi_sweep = True
+    for _ in range(10):
+        a, b = lazy.advance_frame(), full.advance_frame()
+        assert {k: a[k] for k in a if "ms" not in k} == {k: b[k] for k in b if "ms" not in k}
+    assert a["solver"] == "nn" and lazy._phi_pending
+    np.testing.assert_array_equal(lazy.pos, full.pos)
+    np.testing.assert_array_equal(lazy.vel, full.vel)
+    np.testing.assert_array_equal(lazy.phi, full.phi)
 
 
 def test_flat_advection_is_the_3d_samplers_to_the_bit():

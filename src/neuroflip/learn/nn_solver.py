@@ -83,7 +83,9 @@ class NNSolver(PressureSolver):
     # the features are read from the simulator's grids (PoissonSystem.live); a system
     # without them (a stored frame) needs the crops of the frame record instead
     needs = frozenset()
-    reads_phi = True  # (phi_0..phi_6 of every FLUID cell)
+    # phi_0..phi_6 of every FLUID cell: inside the liquid or beside the surface, so the
+    # step sweeps the liquid's side only (levelset.signed_distance_box, sweep="inside")
+    reads_phi = "inside"
     CROPS = frozenset({"p_prev", "phi", "u_star", "u_prev"})
     embeddable = False
 

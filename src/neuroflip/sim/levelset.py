@@ -242,9 +242,10 @@ def _city_block(far):
 
 
 @njit(parallel=True, cache=True)
-def _row_ranges(state, far, reach, rlo, rhi):
+def _row_ranges(state, far, reach, rlo, rhi, ind, inside_only):
     """Per (i, j) row, the k-range [rlo, rhi) of cells to sweep (state 0 and within
-    ``reach`` city-block steps of a seed); cells beyond reach get state 2."""
+    ``reach`` city-block steps of a seed, and with ``inside_only`` inside the liquid:
+    ind <= 0); the other cells of state 0 get state 2."""
     bx, by, bz = state.shape
     for i in prange(bx):
         for j in range(by):
@@ -252,7 +253,7 @@ def _row_ranges(state, far, reach, rlo, rhi):
             b = 0
             for k in range(bz):
                 if state[i, j, k] == 0:
-                    if far[i, j, k] < reach:
+                    if far[i, j, k] < reach and not (inside_only and ind[i, j, k] > 0.0):
                         if k < a:
                             a = k
                         b = k + 1
@@ -368,7 +369,13 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=Tr
 
     ``sweep=False`` writes the seeds only (the cells beside the surface, the same values)
     and +-band, with the same sign, everywhere else: what the step itself reads of phi
-    (``Simulation.phi`` sweeps the rest when it is read)."""
+    (``Simulation.phi`` sweeps the rest when it is read). ``sweep="inside"`` sweeps the
+    liquid's side only and leaves +band outside the seeds: the same values inside, bit
+    for bit, since a non-seed cell inside has no neighbour outside (it would be a seed),
+    so no update inside reads, or is woken by, a cell outside. That is what a network's
+    inputs read (phi at every FLUID cell and its six neighbours, inside or seeds)."""
+    if sweep not in (True, False, "inside"):
+        raise ValueError(f"sweep must be True, False or 'inside', not {sweep!r}")
     shape = ind.shape
     if min(shape) <= 0:
         return phi
@@ -384,7 +391,8 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=Tr
     rlo = np.empty(shape[:2], np.int32)
     rhi = np.empty(shape[:2], np.int32)
     # m / sqrt(3) >= band  <=>  m >= band sqrt(3): sweep cells with m < reach
-    _row_ranges(state, far, int(np.ceil(float(band) * np.sqrt(3.0))), rlo, rhi)
+    _row_ranges(state, far, int(np.ceil(float(band) * np.sqrt(3.0))), rlo, rhi, ind,
+                sweep == "inside")
     dirty = np.zeros(dist.shape, np.uint8)
     _mark_seed_neighbours(state, dirty)
     if T == 1 or state.size < SERIAL_SWEEP_CELLS:  # one chunk, one block: the serial sweeps
@@ -399,7 +407,8 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=Tr
 def liquid_level_set_into(phi, density, lo, hi, band, fit="splat", thin=False, sweep=True):
     """``liquid_level_set`` written into ``phi`` over the box [lo, hi) (phi must already
     hold ``band`` outside it): the simulation's path, with no full-grid temporaries.
-    ``sweep=False``: the surface cells only (``signed_distance_box``)."""
+    ``sweep=False``: the surface cells only; ``"inside"``: the liquid's side only
+    (``signed_distance_box``)."""
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
     shape = tuple(int(x) for x in np.maximum(hi - lo, 0))

@@ -69,10 +69,10 @@ class Simulation:
         self.count = np.zeros(shape, np.int32)
         self._phi = np.full(shape, float(params.band))
         # the level set's distances beyond the surface cells are read by no stage of the
-        # step: only the network's inputs (a solver with reads_phi), a frame record
-        # (capture "phi") and readers of the ``phi`` property between steps (meshes,
-        # renders, benches) use them. Without the first two, the fast path's step builds
-        # the surface cells only and ``phi`` sweeps the rest when it is read.
+        # step: only the network's inputs (a solver with reads_phi, the liquid's side), a
+        # frame record (capture "phi") and readers of the ``phi`` property between steps
+        # (meshes, renders, benches) use them. The fast path's step sweeps what the first
+        # two need (``phi_sweep``) and ``phi`` sweeps the rest when it is read.
         self._phi_pending = False
         self.p_prev = np.zeros(shape)
         self.dt_prev = None
@@ -82,7 +82,12 @@ class Simulation:
         self.lo = np.zeros(3, np.int64)
         self.hi = np.zeros(3, np.int64)
         self.capture = frozenset(capture) | frozenset(getattr(solver, "needs", ()))
-        self.full_phi = "phi" in self.capture or bool(getattr(solver, "reads_phi", True))
+        # what each step sweeps of phi: True every distance, "inside" the liquid's side
+        # only (a network's inputs: phi at FLUID cells and their neighbours), False the
+        # surface cells only (``Simulation.phi`` sweeps the rest when it is read)
+        reads = getattr(solver, "reads_phi", True)
+        self.phi_sweep = (True if "phi" in self.capture or reads is True else
+                          "inside" if reads == "inside" else False)
         self.time = 0.0
         self.frame = 0
         self.steps = 0
@@ -211,8 +216,8 @@ class Simulation:
         p = self.params
         if self.fast:  # phi already holds band outside the box (_update_box)
             levelset.liquid_level_set_into(self._phi, self.density, self.lo, self.hi, p.band,
-                                           p.surface_fit, p.thin_sheets, sweep=self.full_phi)
-            self._phi_pending = not self.full_phi
+                                           p.surface_fit, p.thin_sheets, sweep=self.phi_sweep)
+            self._phi_pending = self.phi_sweep is not True
         else:
             self.phi = levelset.liquid_level_set(self.density, self.lo, self.hi, p.band,
                                                  p.surface_fit, p.thin_sheets)

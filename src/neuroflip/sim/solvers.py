@@ -42,7 +42,8 @@ class PressureSolver:
     name = "base"
     needs: frozenset = frozenset()
     # whether it reads the level set's distances away from the surface (the simulator's
-    # live phi); without such a reader the step sweeps the surface cells only
+    # live phi): False (the step then sweeps the surface cells only), "inside" (the
+    # liquid's side: the step sweeps that side only) or True (every distance)
     reads_phi = False
     warm_start = False
     # whether it solves to a tolerance (sim.volume_mode=auto corrects the volume through
