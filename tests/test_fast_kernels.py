@@ -120,6 +120,67 @@ def test_fused_g2p_advect_equals_g2p_then_advect():
     np.testing.assert_allclose(bounds[:, 1].max(0), p3.max(0))
 
 
+def test_g2p_advect_takes_the_displacement_in_its_pass():
+    """With the position correction's displacement, the fused pass gives G2P + advection
+    and then ``advect`` through the displacement (dt = 1), bit for bit, and the cells and
+    bounds of the final positions."""
+    rng = np.random.default_rng(6)
+    shape, dx, dt = (10, 8, 6), 0.1, 0.02
+    pos, vel = _particles(rng, 3000, shape, dx)
+    fs = ((11, 8, 6), (10, 9, 6), (10, 8, 7))
+    u = [rng.standard_normal(s) for s in fs]
+    u_old = [a + 0.1 * rng.standard_normal(a.shape) for a in u]
+    disp = [0.3 * dx * rng.standard_normal(s) for s in fs]
+    extent = np.array(shape) * dx
+    open_mask = np.array([0, 1, 0, 0, 0, 0], np.uint8)
+    T = numba.get_num_threads()
+    n = len(pos)
+    runs = []
+    for d in ((), disp):
+        p, v = pos.copy(), vel.copy()
+        gone, key, bounds = np.zeros(n, np.bool_), np.empty(n, np.int64), np.empty((T, 2, 3))
+        particles.g2p_advect(p, v, *u, *u_old, dx, dt, 0.95, extent, open_mask, gone, key,
+                             np.array(shape, np.int64), bounds, *d)
+        runs.append((p, v, gone, key, bounds))
+    (p1, v1, gone1, _, _), (p2, v2, gone2, key2, bounds2) = runs
+    np.testing.assert_array_equal(v2, v1)  # the displacement moves, it does not accelerate
+    stay = ~gone1
+    gone_d = np.zeros(int(stay.sum()), np.bool_)
+    want = p1[stay].copy()
+    particles.advect(want, *disp, dx, 1.0, extent, open_mask, gone_d)
+    np.testing.assert_array_equal(p2[stay], want)
+    np.testing.assert_array_equal(gone2[stay], gone_d)
+    assert gone1.any() and np.all(gone2[gone1]) and not np.array_equal(p2, p1)
+    cells = np.empty_like(key2)
+    transfer.cell_keys(p2, dx, np.array(shape, np.int64), cells)
+    np.testing.assert_array_equal(key2, cells)
+    np.testing.assert_array_equal(bounds2[:, 1].max(0), p2.max(0))
+
+
+@pytest.mark.parametrize("scene", ["dam_obstacles", "flood_city"])
+def test_gradient_over_fluid_cells_is_the_box_loops(scene):
+    """The projection visits the FLUID cells only: the same face velocities, bit for bit,
+    as the loop over every face of the box (walls, obstacles, open sides, the ghost-fluid
+    surface)."""
+    from neuroflip.sim import poisson
+
+    cfg = compose("simulate", [f"scene={scene}", "resolution=16", "frames=6"])
+    sim = build_simulation(cfg)
+    for _ in range(6):
+        sim.advance_frame()
+    s = sim.last_system
+    assert s.ghost_phi.size and s.n > 50
+    p = np.random.default_rng(2).standard_normal(s.n)
+    for axis in range(3):
+        base = np.random.default_rng(axis).standard_normal(sim.u[axis].shape)
+        a, b = base.copy(), base.copy()
+        args = (s.index, p, s.lo, 0.7, s.flags, sim.open_mask, s.ghost_phi, s.theta_min)
+        poisson._apply_gradient(a, axis, *args)
+        poisson._apply_gradient_fluid(b, axis, s.cells, *args)
+        np.testing.assert_array_equal(b, a)
+        assert not np.array_equal(a, base)
+
+
 def test_extrapolation_in_one_call_equals_layer_by_layer():
     rng = np.random.default_rng(7)
     for axis in range(3):

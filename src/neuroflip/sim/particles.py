@@ -101,14 +101,22 @@ def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
 
 @njit(parallel=True, cache=True)
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
-               gone, key, shape, bounds):
+               gone, key, shape, bounds, du=None, dv=None, dw=None):
     """G2P (``transfer.flip_update``, the PIC/FLIP blend of ``transfer.g2p``) and then RK2
     advection (``advect``) in one pass over the particles: the first advection sample is
-    the PIC value G2P already took. Also writes each particle's new cell
-    (``interp.cell_key``) into ``key`` and the new
+    the PIC value G2P already took. With face displacements (du, dv, dw: metres, the
+    position correction's), each particle that stays in the domain then moves along
+    them too (``advect`` with dt = 1 through them: the same numbers as that second pass).
+    Also writes each particle's new cell (``interp.cell_key``) into ``key`` and the new
     positions' per-thread (min, max) into bounds (T, 2, 3), for the next step's sort and
     active box. The grids are read through their flat views (``interp.sample_flat``): the
     same numbers as ``g2p`` then ``advect``."""
+    if du is None:  # (numba prunes the branch the argument's type rules out)
+        displace = False
+        df, dvf, dwf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
+    else:
+        displace = True
+        df, dvf, dwf = du.reshape(-1), dv.reshape(-1), dw.reshape(-1)
     inv_dx = 1.0 / dx
     eps = 1e-4 * dx
     r = flip_ratio
@@ -138,6 +146,12 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
                                            z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
             nxp, nyp, nzp = _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent,
                                   open_mask)
+            if displace and not gone[p]:  # (``advect``'s RK2 step, dt = 1)
+                a, b, c = sample_velocity_flat(df, dvf, dwf, nxp, nyp, nzp, inv_dx, nx, ny, nz)
+                a, b, c = sample_velocity_flat(df, dvf, dwf, nxp + 0.5 * a, nyp + 0.5 * b,
+                                               nzp + 0.5 * c, inv_dx, nx, ny, nz)
+                nxp, nyp, nzp = _move(pos, gone, p, nxp + a, nyp + b, nzp + c, eps, extent,
+                                      open_mask)
             key[p] = cell_key(nxp, nyp, nzp, inv_dx, nx, ny, nz)
             l0, l1, l2 = min(l0, nxp), min(l1, nyp), min(l2, nzp)
             h0, h1, h2 = max(h0, nxp), max(h1, nyp), max(h2, nzp)

@@ -318,12 +318,58 @@ def project_out_mean(x, label, singular, counts):
             x[c] -= sums[q] / counts[q]
 
 
+@njit(inline="always", cache=True)
+def _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags, open_mask,
+                      phi, ghost, theta_min):
+    """One face of ``_apply_gradient``: u -= scale * (p_right - p_left) at face (i, j, k)
+    of the axis, where the face lies between two non-solid cells, one FLUID."""
+    idx = i if axis == 0 else (j if axis == 1 else k)
+    # left cell
+    li = i - 1 if axis == 0 else i
+    lj = j - 1 if axis == 1 else j
+    lk = k - 1 if axis == 2 else k
+    pl = 0.0
+    lf = False
+    inside_l = idx > 0
+    if idx == 0:
+        if open_mask[2 * axis] == 0:
+            return
+    else:
+        f = flags[li, lj, lk]
+        if f == SOLID:
+            return
+        if f == FLUID:
+            lf = True
+            pl = p[p_grid_index[li - lo[0], lj - lo[1], lk - lo[2]]]
+    pr = 0.0
+    rf = False
+    inside_r = idx < n
+    if idx == n:
+        if open_mask[2 * axis + 1] == 0:
+            return
+    else:
+        f = flags[i, j, k]
+        if f == SOLID:
+            return
+        if f == FLUID:
+            rf = True
+            pr = p[p_grid_index[i - lo[0], j - lo[1], k - lo[2]]]
+    if not (lf or rf):
+        return
+    if ghost and lf != rf and inside_l and inside_r:
+        if lf:  # AIR on the right
+            pr = pl * (1.0 - 1.0 / ghost_theta(phi[li, lj, lk], phi[i, j, k], theta_min))
+        else:
+            pl = pr * (1.0 - 1.0 / ghost_theta(phi[i, j, k], phi[li, lj, lk], theta_min))
+    vel[i, j, k] -= scale * (pr - pl)
+
+
 @njit(parallel=True, cache=True)
 def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask, phi, theta_min):
     """u -= scale * (p_right - p_left) on faces between two non-solid cells, one FLUID. An
     AIR side holds 0, or with ``phi`` (non-empty: the ghost-fluid condition) the ghost
-    value p_c (1 - 1/theta) of the rows of the system."""
-    nx, ny, nz = flags.shape
+    value p_c (1 - 1/theta) of the rows of the system. Every face of the box: the
+    reference for ``_apply_gradient_fluid``."""
     n = flags.shape[axis]
     bx, by, bz = p_grid_index.shape
     ghost = phi.size > 0
@@ -333,47 +379,30 @@ def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask, phi
     for i in prange(lo[0], i1):
         for j in range(lo[1], j1):
             for k in range(lo[2], k1):
-                idx = i if axis == 0 else (j if axis == 1 else k)
-                # left cell
-                li = i - 1 if axis == 0 else i
-                lj = j - 1 if axis == 1 else j
-                lk = k - 1 if axis == 2 else k
-                pl = 0.0
-                lf = False
-                inside_l = idx > 0
-                if idx == 0:
-                    if open_mask[2 * axis] == 0:
-                        continue
-                else:
-                    f = flags[li, lj, lk]
-                    if f == SOLID:
-                        continue
-                    if f == FLUID:
-                        lf = True
-                        pl = p[p_grid_index[li - lo[0], lj - lo[1], lk - lo[2]]]
-                pr = 0.0
-                rf = False
-                inside_r = idx < n
-                if idx == n:
-                    if open_mask[2 * axis + 1] == 0:
-                        continue
-                else:
-                    f = flags[i, j, k]
-                    if f == SOLID:
-                        continue
-                    if f == FLUID:
-                        rf = True
-                        pr = p[p_grid_index[i - lo[0], j - lo[1], k - lo[2]]]
-                if not (lf or rf):
-                    continue
-                if ghost and lf != rf and inside_l and inside_r:
-                    if lf:  # AIR on the right
-                        pr = pl * (1.0 - 1.0 / ghost_theta(phi[li, lj, lk], phi[i, j, k],
-                                                           theta_min))
-                    else:
-                        pl = pr * (1.0 - 1.0 / ghost_theta(phi[i, j, k], phi[li, lj, lk],
-                                                           theta_min))
-                vel[i, j, k] -= scale * (pr - pl)
+                _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags,
+                                  open_mask, phi, ghost, theta_min)
+
+
+@njit(parallel=True, cache=True)
+def _apply_gradient_fluid(vel, axis, cells, p_grid_index, p, lo, scale, flags, open_mask, phi,
+                          theta_min):
+    """``_apply_gradient`` visiting the FLUID cells only (a face it changes has a FLUID
+    side): each cell takes its low face on the axis, and its high face where the cell
+    beyond is not FLUID (else that cell's low face). Every face once, the same
+    arithmetic: the same velocities, at a sixth of the box's cells here."""
+    n = flags.shape[axis]
+    ghost = phi.size > 0
+    for c in prange(cells.shape[0]):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags, open_mask,
+                          phi, ghost, theta_min)
+        hi_i = i + 1 if axis == 0 else i
+        hi_j = j + 1 if axis == 1 else j
+        hi_k = k + 1 if axis == 2 else k
+        idx = hi_i if axis == 0 else (hi_j if axis == 1 else hi_k)
+        if idx == n or flags[hi_i, hi_j, hi_k] != FLUID:
+            _gradient_at_face(vel, axis, hi_i, hi_j, hi_k, n, p_grid_index, p, lo, scale,
+                              flags, open_mask, phi, ghost, theta_min)
 
 
 @njit(parallel=True, cache=True)
@@ -645,8 +674,8 @@ def apply_pressure_gradient(system: PoissonSystem, p_hat, u, v, w, open_mask):
     """u_til -= p_hat_right - p_hat_left, i.e. u -= (dx / dt) * (p_hat_r - p_hat_l) in m/s."""
     scale = system.dx / system.dt
     for axis, vel in enumerate((u, v, w)):
-        _apply_gradient(vel, axis, system.index, p_hat, system.lo, scale, system.flags, open_mask,
-                        system.ghost_phi, system.theta_min)
+        _apply_gradient_fluid(vel, axis, system.cells, system.index, p_hat, system.lo, scale,
+                              system.flags, open_mask, system.ghost_phi, system.theta_min)
 
 
 def apply_displacement_gradient(system: PoissonSystem, q_hat, u, v, w, open_mask):
@@ -654,8 +683,9 @@ def apply_displacement_gradient(system: PoissonSystem, q_hat, u, v, w, open_mask
     ``apply_pressure_gradient`` would move the liquid by in one step of dt, for q_hat
     solving the system with the volume source alone (sim.volume_mode=position)."""
     for axis, vel in enumerate((u, v, w)):
-        _apply_gradient(vel, axis, system.index, q_hat, system.lo, system.dx, system.flags,
-                        open_mask, system.ghost_phi, system.theta_min)
+        _apply_gradient_fluid(vel, axis, system.cells, system.index, q_hat, system.lo,
+                              system.dx, system.flags, open_mask, system.ghost_phi,
+                              system.theta_min)
 
 
 def divergence(system: PoissonSystem, u, v, w) -> np.ndarray:

@@ -368,14 +368,11 @@ class Simulation:
 
     def _displace(self, disp):
         """Move the particles through the displacement field (its RK2 path, as a step of
-        1 s through a velocity of the displacement), as _advect does."""
+        1 s through a velocity of the displacement), as _advect does: the reference path's
+        second pass (the fast path's G2P takes it in its own pass)."""
         gone = np.zeros(self.pos.shape[0], np.bool_)
         particles.advect(self.pos, *disp, self.dx, 1.0, self.extent, self.open_mask, gone)
         self._advect(1.0, gone)
-        if self.fast and not self.has_obstacles:  # (_advect renews them with obstacles)
-            transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
-                               self._key)
-            self._bounds = None
 
     def _transfer_to_particles(self, u_old):
         du = [self.u[a] - u_old[a] for a in range(3)]
@@ -398,14 +395,18 @@ class Simulation:
                                self._key)
             self._bounds = None
 
-    def _g2p_advect(self, u_old, dt):
-        """The fast path's G2P and advection in one pass (particles.g2p_advect)."""
+    def _g2p_advect(self, u_old, dt, disp=None):
+        """The fast path's G2P and advection in one pass (particles.g2p_advect), with the
+        position correction's displacement ``disp`` where given (the same pass: no second
+        one over the particles, as ``_displace`` makes; obstacles push the particles out
+        once, after both moves, where ``_displace`` pushes after each)."""
         gone = np.zeros(self.pos.shape[0], np.bool_)
         T = numba.get_num_threads()
         bounds = np.empty((T, 2, 3))
         particles.g2p_advect(self.pos, self.vel, *self.u, *u_old, self.dx, dt,
                              self.params.flip_ratio, self.extent, self.open_mask, gone,
-                             self._key, np.asarray(self.grid.shape, np.int64), bounds)
+                             self._key, np.asarray(self.grid.shape, np.int64), bounds,
+                             *(disp if disp is not None else ()))
         self._bounds = np.stack([bounds[:, 0].min(axis=0), bounds[:, 1].max(axis=0)])
         return gone
 
@@ -442,18 +443,18 @@ class Simulation:
             self._enforce_boundaries()
         with self._timed("volume"):
             disp = self._volume_displacement(system)
-        if self.fast:
+        if self.fast:  # (the displacement in the same pass)
             with self._timed("g2p_advect"):
-                gone = self._g2p_advect(u_old, dt)
+                gone = self._g2p_advect(u_old, dt, disp)
                 self._advect(dt, gone)
         else:
             with self._timed("g2p"):
                 self._transfer_to_particles(u_old)
             with self._timed("advect"):
                 self._advect(dt)
-        if disp is not None:
-            with self._timed("volume"):
-                self._displace(disp)
+            if disp is not None:
+                with self._timed("volume"):
+                    self._displace(disp)
         self.time += dt
         self.dt_prev = dt
         self.steps += 1
