@@ -46,8 +46,9 @@ nn_speed:            # neuroflip-bench task=nn_speed: NN against cold PCG on ide
   warmup_frames: 12
   systems: 3
   step_resolutions: [80]   # the whole step with the network against the step with PCG here
-  step_frames: 5           # frames measured after the network's warm-up + 2 (the shipped
-                           # network blows up on the R = 80 dam break at frame 17: issue 13)
+  step_frames: 10          # frames measured after the network's warm-up + 2, PCG's and the
+                           # network's frames alternating (the shipped network runs the
+                           # R = 80 dam break past frame 25; earlier ones blew up at 17)
   network: nn        # nn = the shipped network, or a .ckpt path
 
 nn:                  # options of network solvers here (see conf/solver/nn.yaml)

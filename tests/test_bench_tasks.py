@@ -167,3 +167,27 @@ def test_outputs_task_prices_every_output(tmp_path):
     assert set(r["video_ms_per_frame"]) == {"renders", "meshes"}
     assert "target: step_ms_meshes_on_over_off = " in text
     assert len(list((out / "meshes_0" / "meshes").glob("frame_*.ply"))) == 3
+
+
+def test_interleaved_runs_measure_the_frames_of_separate_runs():
+    """measure_runs_interleaved alternates the runs' frames; each run's frames are its own
+    (the same particles, substeps and iterations as the run measured alone), and a run
+    that fails gives None without stopping the others."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from neuroflip.bench.timing import measure_run, measure_runs_interleaved
+    from neuroflip.pipeline.config import CONF_DIR
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        a = compose("bench", ["scene=dam_break"])
+        b = compose("bench", ["scene=dam_break", "solver=jacobi"])
+    bad = a.copy()
+    OmegaConf.update(bad, "sim.cfl", 0.01)  # a frame needs more substeps than allowed: fails
+    runs = measure_runs_interleaved([a, b, bad], 16, 1, 2, 3)
+    assert runs[2] is None
+    for cfg, got in zip((a, b), runs):
+        alone, _ = measure_run(cfg, 16, 1, 2, 3)
+        for k in ("particles", "fluid_cells", "pcg_iters_per_frame", "substeps_per_frame"):
+            assert got[k] == alone[k]
+    assert runs[0]["pcg_iters_per_frame"] != runs[1]["pcg_iters_per_frame"]

@@ -148,19 +148,21 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
 
 def whole_step(cfg, ncfg, R):
     """Median ms per frame of the whole step with the config's PCG and with the network,
-    the same scene and frames (after the network's PCG warm-up)."""
-    from neuroflip.bench.timing import measure_run
-    from neuroflip.sim.errors import SimulationError
+    the same scene and frames (after the network's PCG warm-up), the two runs' frames
+    measured alternately (``measure_runs_interleaved``)."""
+    from neuroflip.bench.timing import measure_runs_interleaved
 
     warm = int(ncfg.get("warmup_frames", 8)) + 2
-    res = {}
-    for label, solver in (("pcg", cfg.solver), ("nn", ncfg)):
+    cfgs = []
+    for solver in (cfg.solver, ncfg):
         c = cfg.copy()
         OmegaConf.update(c, "solver", solver, merge=False)
-        try:
-            m, _ = measure_run(c, R, max(cfg.thread_counts), warm, int(cfg.nn_speed.step_frames))
-        except SimulationError as e:  # a raw network that blows up: say so, measure nothing
-            print(f"R={R} whole step with {label}: {e}")
+        cfgs.append(c)
+    runs = measure_runs_interleaved(cfgs, R, max(cfg.thread_counts), warm,
+                                    int(cfg.nn_speed.step_frames))
+    res = {}
+    for label, m in zip(("pcg", "nn"), runs):
+        if m is None:  # a raw network that blows up (said above): measure nothing
             m = {"step_ms": float("nan"), "solve_ms": float("nan"), "stage_ms": {},
                  "substeps_per_frame": float("nan")}
         res[f"{label}_step_ms"] = m["step_ms"]

@@ -28,44 +28,93 @@ def timed(fn, repeats):
     return median(ts), out
 
 
-def measure_run(cfg, resolution, threads, warmup, frames, keep_systems=0):
-    """Run the config's scene at ``resolution`` with ``threads`` numba threads: per-frame
-    stage ms over the ``frames`` after ``warmup`` (medians), and up to ``keep_systems``
-    Poisson systems of the measured frames (detached copies)."""
-    numba.set_num_threads(threads)
+class _FrameLog:
+    """One simulation's per-frame stage ms, rows and kept systems, frame by frame."""
+
+    def __init__(self, sim, frames, keep_systems=0):
+        self.sim, self.keep = sim, keep_systems
+        self.every = max(1, frames // max(keep_systems, 1))
+        self.per_frame, self.rows, self.systems, self.box = [], [], [], []
+
+    def frame(self):
+        sim = self.sim
+        f = len(self.rows)
+        before = dict(sim.stage_ms)
+        self.rows.append(sim.advance_frame())
+        self.box.append(int(np.prod(np.maximum(sim.hi - sim.lo, 0))))
+        self.per_frame.append({k: v - before.get(k, 0.0) for k, v in sim.stage_ms.items()})
+        if self.keep and f % self.every == 0 and len(self.systems) < self.keep:
+            self.systems.append(sim.last_system.detached())
+
+    def summary(self):
+        per_frame, rows, sim = self.per_frame, self.rows, self.sim
+        stages = sorted(per_frame[0])
+        med = {k: median([p[k] for p in per_frame]) for k in stages}
+        non_pressure = [sum(v for k, v in p.items() if k != "solve") for p in per_frame]
+        particle = [sum(p.get(k, 0.0) for k in PARTICLE_STAGES) for p in per_frame]
+        return {
+            "stage_ms": med,
+            "non_pressure_ms": median(non_pressure),
+            "solve_ms": med["solve"],
+            "particle_stages_ms": median(particle),
+            "step_ms": median([r["step_ms"] for r in rows]),
+            "particles": int(median([r["particles"] for r in rows])),
+            "fluid_cells": int(median([r["fluid_cells"] for r in rows])),
+            "pcg_iters_per_frame": median([r["solver_iters"] for r in rows]),
+            "substeps_per_frame": median([r["substeps"] for r in rows]),
+            "box_cells": int(median(self.box)),
+            "grid": list(sim.grid.shape),
+            "kernels": sim.params.kernels,
+        }
+
+
+def _warmed(cfg, resolution, warmup, frames):
     c = cfg.copy()
     OmegaConf.update(c, "resolution", resolution)
     OmegaConf.update(c, "frames", warmup + frames)
     sim = build_simulation(c)
     for _ in range(warmup):
         sim.advance_frame()
-    per_frame, rows, systems, box = [], [], [], []
-    every = max(1, frames // max(keep_systems, 1))
-    for f in range(frames):
-        before = dict(sim.stage_ms)
-        rows.append(sim.advance_frame())
-        box.append(int(np.prod(np.maximum(sim.hi - sim.lo, 0))))
-        per_frame.append({k: v - before.get(k, 0.0) for k, v in sim.stage_ms.items()})
-        if keep_systems and f % every == 0 and len(systems) < keep_systems:
-            systems.append(sim.last_system.detached())
-    stages = sorted(per_frame[0])
-    med = {k: median([p[k] for p in per_frame]) for k in stages}
-    non_pressure = [sum(v for k, v in p.items() if k != "solve") for p in per_frame]
-    particle = [sum(p.get(k, 0.0) for k in PARTICLE_STAGES) for p in per_frame]
-    return {
-        "stage_ms": med,
-        "non_pressure_ms": median(non_pressure),
-        "solve_ms": med["solve"],
-        "particle_stages_ms": median(particle),
-        "step_ms": median([r["step_ms"] for r in rows]),
-        "particles": int(median([r["particles"] for r in rows])),
-        "fluid_cells": int(median([r["fluid_cells"] for r in rows])),
-        "pcg_iters_per_frame": median([r["solver_iters"] for r in rows]),
-        "substeps_per_frame": median([r["substeps"] for r in rows]),
-        "box_cells": int(median(box)),
-        "grid": list(sim.grid.shape),
-        "kernels": sim.params.kernels,
-    }, systems
+    return sim
+
+
+def measure_run(cfg, resolution, threads, warmup, frames, keep_systems=0):
+    """Run the config's scene at ``resolution`` with ``threads`` numba threads: per-frame
+    stage ms over the ``frames`` after ``warmup`` (medians), and up to ``keep_systems``
+    Poisson systems of the measured frames (detached copies)."""
+    numba.set_num_threads(threads)
+    log = _FrameLog(_warmed(cfg, resolution, warmup, frames), frames, keep_systems)
+    for _ in range(frames):
+        log.frame()
+    return log.summary(), log.systems
+
+
+def measure_runs_interleaved(cfgs, resolution, threads, warmup, frames):
+    """``measure_run`` of several configs (the same scene with other solvers, say) whose
+    measured frames alternate: frame f of every run, then frame f + 1 of every run, so
+    that this machine's drift (30% within the hour on the VM) reaches every run alike and
+    their ratios measure the runs, not the hour. Every run is built and warmed up first.
+    A run that fails (SimulationError) gives None and the others go on."""
+    from neuroflip.sim.errors import SimulationError
+
+    numba.set_num_threads(threads)
+    logs = []
+    for c in cfgs:
+        try:
+            logs.append(_FrameLog(_warmed(c, resolution, warmup, frames), frames))
+        except SimulationError as e:
+            print(f"R={resolution}: {e}")
+            logs.append(None)
+    for _ in range(frames):
+        for i, log in enumerate(logs):
+            if log is None:
+                continue
+            try:
+                log.frame()
+            except SimulationError as e:
+                print(f"R={resolution}: {e}")
+                logs[i] = None
+    return [None if log is None else log.summary() for log in logs]
 
 
 def stage_unit_costs(entry):
