@@ -122,8 +122,9 @@ def test_fused_g2p_advect_equals_g2p_then_advect():
 
 def test_g2p_advect_takes_the_displacement_in_its_pass():
     """With the position correction's displacement, the fused pass gives G2P + advection
-    and then ``advect`` through the displacement (dt = 1), bit for bit, and the cells and
-    bounds of the final positions."""
+    and then the displacement's move, bit for bit, on either path (sim.volume_path: its
+    value where the particle stood, or ``advect`` through it with dt = 1), and the cells
+    and bounds of the final positions."""
     rng = np.random.default_rng(6)
     shape, dx, dt = (10, 8, 6), 0.1, 0.02
     pos, vel = _particles(rng, 3000, shape, dx)
@@ -136,13 +137,26 @@ def test_g2p_advect_takes_the_displacement_in_its_pass():
     T = numba.get_num_threads()
     n = len(pos)
     runs = []
-    for d in ((), disp):
+    for d in ((), (*disp, False), (*disp, True)):
         p, v = pos.copy(), vel.copy()
         gone, key, bounds = np.zeros(n, np.bool_), np.empty(n, np.int64), np.empty((T, 2, 3))
         particles.g2p_advect(p, v, *u, *u_old, dx, dt, 0.95, extent, open_mask, gone, key,
                              np.array(shape, np.int64), bounds, *d)
         runs.append((p, v, gone, key, bounds))
-    (p1, v1, gone1, _, _), (p2, v2, gone2, key2, bounds2) = runs
+    (p1, v1, gone1, _, _), (p2, v2, gone2, key2, bounds2), (p3, v3, gone3, key3, _) = runs
+    # sim.volume_path=start: the displacement where the particle stood, then the moves
+    np.testing.assert_array_equal(v3, v1)
+    d0 = np.empty_like(pos)
+    particles.displacement_at(pos, *disp, dx, d0)
+    want3, gone_s = p1.copy(), gone1.copy()
+    particles.displace(want3, d0, dx, extent, open_mask, gone_s)
+    np.testing.assert_array_equal(p3, want3)
+    np.testing.assert_array_equal(gone3, gone_s)
+    assert not np.array_equal(p3, p2)
+    cells = np.empty_like(key3)
+    transfer.cell_keys(p3, dx, np.array(shape, np.int64), cells)
+    np.testing.assert_array_equal(key3, cells)
+    # sim.volume_path=rk2: advect's RK2 path through it from the moved position
     np.testing.assert_array_equal(v2, v1)  # the displacement moves, it does not accelerate
     stay = ~gone1
     gone_d = np.zeros(int(stay.sum()), np.bool_)
@@ -176,7 +190,7 @@ def test_gradient_over_fluid_cells_is_the_box_loops(scene):
         a, b = base.copy(), base.copy()
         args = (s.index, p, s.lo, 0.7, s.flags, sim.open_mask, s.ghost_phi, s.theta_min)
         poisson._apply_gradient(a, axis, *args)
-        poisson._apply_gradient_fluid(b, axis, s.cells, *args)
+        poisson._apply_gradient_fluid(b, axis, s.cells, s.nbr, *args)
         np.testing.assert_array_equal(b, a)
         assert not np.array_equal(a, base)
 
@@ -214,15 +228,18 @@ def test_box_difference_is_exact():
         np.testing.assert_array_equal(got, want)  # covered once, nothing else
 
 
-@pytest.mark.parametrize("scene,res,frames", [("dam_break", 16, 24), ("dam_obstacles", 16, 16),
-                                              ("ball_hits_surface", 16, 16)])
-def test_fast_frames_equal_reference_frames(scene, res, frames):
+@pytest.mark.parametrize("scene,res,frames,extra", [
+    ("dam_break", 16, 24, ()), ("dam_obstacles", 16, 16, ()), ("ball_hits_surface", 16, 16, ()),
+    # the position correction (a fixed count of sweeps), on its default path
+    ("dam_obstacles", 16, 12, ("solver=jacobi", "solver.tol=null", "solver.max_iters=8",
+                               "sim.volume_mode=position"))])
+def test_fast_frames_equal_reference_frames(scene, res, frames, extra):
     """The whole step: the fast kernels give the reference kernels' frames (volume,
     energy, solver iterations) within round-off."""
     rows = {}
     for k in ("reference", "fast"):
         cfg = compose("simulate", [f"scene={scene}", f"resolution={res}", f"frames={frames}",
-                                   f"sim.kernels={k}"])
+                                   f"sim.kernels={k}", *extra])
         sim = build_simulation(cfg)
         rows[k] = [sim.advance_frame() for _ in range(frames)]
     for a, b in zip(rows["reference"], rows["fast"]):

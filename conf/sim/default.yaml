@@ -17,5 +17,6 @@ volume_stiffness: 1.0      # share of each cell's volume error (f - 1) corrected
 volume_mode: auto          # what the correction changes. velocity: the source enters the pressure solve (d_hat) and the particles carry its velocity on; position: a second, separate solve moves the particles (after Kugelstadt et al. 2019), their velocities untouched, the pressure solve the velocity's alone; auto: velocity for a solver that iterates to a tolerance (PCG, hybrid, Jacobi/GS with a tol), position for any other (the network, a fixed count of sweeps: a velocity-carried correction compounds their residual and the run blows up)
 volume_tol: 0.01           # position: relative residual of that solve (MIC(0)-PCG)
 volume_warm_start: true    # position: that solve starts from the last step's potential (false: from zero, as before 2026-12-17)
+volume_path: start         # position: each particle moves by the displacement where it was when the step measured the density (start: one sample, in G2P's pass), or along an RK2 path through it after the velocity's move (rk2: two more samples, the path before 2026-12-17 evening)
 jitter: 0.05         # particle seeding: random offset within the sub-cell, 1 = anywhere .. 0 = at its centre
 surface_band: 2.0    # particle seeding: sub-cells within this many cells of the liquid surface sit at their centre (no jitter)

@@ -9,7 +9,9 @@ from neuroflip.sim.interp import (
     gradient,
     mac_bases,
     sample,
+    sample_flat,
     sample_pair_flat,
+    sample_velocity,
     sample_velocity_flat,
     strides_u,
 )
@@ -100,13 +102,35 @@ def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
 
 
 @njit(parallel=True, cache=True)
+def displacement_at(pos, du, dv, dw, dx, out):
+    """The face displacements (m) at the particles (n, 3): ``sample_velocity``."""
+    inv_dx = 1.0 / dx
+    for p in prange(pos.shape[0]):
+        out[p, 0], out[p, 1], out[p, 2] = sample_velocity(du, dv, dw, pos[p, 0], pos[p, 1],
+                                                          pos[p, 2], inv_dx)
+
+
+@njit(parallel=True, cache=True)
+def displace(pos, d, dx, extent, open_mask, gone):
+    """Move each particle not yet ``gone`` by d (n, 3), walls clamped as in ``advect``."""
+    eps = 1e-4 * dx
+    for p in prange(pos.shape[0]):
+        if not gone[p]:
+            _move(pos, gone, p, pos[p, 0] + d[p, 0], pos[p, 1] + d[p, 1], pos[p, 2] + d[p, 2],
+                  eps, extent, open_mask)
+
+
+@njit(parallel=True, cache=True)
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
-               gone, key, shape, bounds, du=None, dv=None, dw=None):
+               gone, key, shape, bounds, du=None, dv=None, dw=None, from_start=True):
     """G2P (``transfer.flip_update``, the PIC/FLIP blend of ``transfer.g2p``) and then RK2
     advection (``advect``) in one pass over the particles: the first advection sample is
     the PIC value G2P already took. With face displacements (du, dv, dw: metres, the
-    position correction's), each particle that stays in the domain then moves along
-    them too (``advect`` with dt = 1 through them: the same numbers as that second pass).
+    position correction's), each particle that stays in the domain then moves by them
+    too: ``from_start``, by their value where it stood before the velocity's move (with
+    G2P's weights; ``displacement_at`` then ``displace``), else along them from where
+    that move took it (``advect`` with dt = 1 through them). The same numbers as those
+    passes one after the other.
     Also writes each particle's new cell (``interp.cell_key``) into ``key`` and the new
     positions' per-thread (min, max) into bounds (T, 2, 3), for the next step's sort and
     active box. The grids are read through their flat views (``interp.sample_flat``): the
@@ -138,6 +162,12 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
             pu, ou = sample_pair_flat(uf, uof, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
             pv, ov = sample_pair_flat(vf, vof, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
             pw, ow = sample_pair_flat(wf, wof, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
+            if displace and from_start:  # (sample_velocity's arithmetic, G2P's corners)
+                qa = sample_flat(df, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
+                qb = sample_flat(dvf, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
+                qc = sample_flat(dwf, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
+            else:
+                qa, qb, qc = 0.0, 0.0, 0.0
             vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
             vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
             vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
@@ -146,7 +176,10 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
                                            z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
             nxp, nyp, nzp = _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent,
                                   open_mask)
-            if displace and not gone[p]:  # (``advect``'s RK2 step, dt = 1)
+            if displace and from_start and not gone[p]:  # (``displace``)
+                nxp, nyp, nzp = _move(pos, gone, p, nxp + qa, nyp + qb, nzp + qc, eps, extent,
+                                      open_mask)
+            elif displace and not gone[p]:  # (``advect``'s RK2 step, dt = 1)
                 a, b, c = sample_velocity_flat(df, dvf, dwf, nxp, nyp, nzp, inv_dx, nx, ny, nz)
                 a, b, c = sample_velocity_flat(df, dvf, dwf, nxp + 0.5 * a, nyp + 0.5 * b,
                                                nzp + 0.5 * c, inv_dx, nx, ny, nz)

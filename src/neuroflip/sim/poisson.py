@@ -384,23 +384,29 @@ def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask, phi
 
 
 @njit(parallel=True, cache=True)
-def _apply_gradient_fluid(vel, axis, cells, p_grid_index, p, lo, scale, flags, open_mask, phi,
-                          theta_min):
+def _apply_gradient_fluid(vel, axis, cells, nbr, p_grid_index, p, lo, scale, flags, open_mask,
+                          phi, theta_min):
     """``_apply_gradient`` visiting the FLUID cells only (a face it changes has a FLUID
     side): each cell takes its low face on the axis, and its high face where the cell
-    beyond is not FLUID (else that cell's low face). Every face once, the same
-    arithmetic: the same velocities, at a sixth of the box's cells here."""
+    beyond is not FLUID (else that cell's low face). A face between two FLUID cells
+    (``nbr``) is the plain difference; the others (walls, obstacles, open sides, the
+    surface) go through the box loop's face. Every face once, the same arithmetic: the
+    same velocities, 5x faster than the box loop here."""
     n = flags.shape[axis]
     ghost = phi.size > 0
+    lo_d, hi_d = 2 * axis, 2 * axis + 1
     for c in prange(cells.shape[0]):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
-        _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags, open_mask,
-                          phi, ghost, theta_min)
-        hi_i = i + 1 if axis == 0 else i
-        hi_j = j + 1 if axis == 1 else j
-        hi_k = k + 1 if axis == 2 else k
-        idx = hi_i if axis == 0 else (hi_j if axis == 1 else hi_k)
-        if idx == n or flags[hi_i, hi_j, hi_k] != FLUID:
+        left = nbr[c, lo_d]
+        if left >= 0:
+            vel[i, j, k] -= scale * (p[c] - p[left])
+        else:
+            _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags,
+                              open_mask, phi, ghost, theta_min)
+        if nbr[c, hi_d] < 0:
+            hi_i = i + 1 if axis == 0 else i
+            hi_j = j + 1 if axis == 1 else j
+            hi_k = k + 1 if axis == 2 else k
             _gradient_at_face(vel, axis, hi_i, hi_j, hi_k, n, p_grid_index, p, lo, scale,
                               flags, open_mask, phi, ghost, theta_min)
 
@@ -674,8 +680,9 @@ def apply_pressure_gradient(system: PoissonSystem, p_hat, u, v, w, open_mask):
     """u_til -= p_hat_right - p_hat_left, i.e. u -= (dx / dt) * (p_hat_r - p_hat_l) in m/s."""
     scale = system.dx / system.dt
     for axis, vel in enumerate((u, v, w)):
-        _apply_gradient_fluid(vel, axis, system.cells, system.index, p_hat, system.lo, scale,
-                              system.flags, open_mask, system.ghost_phi, system.theta_min)
+        _apply_gradient_fluid(vel, axis, system.cells, system.nbr, system.index, p_hat,
+                              system.lo, scale, system.flags, open_mask, system.ghost_phi,
+                              system.theta_min)
 
 
 def apply_displacement_gradient(system: PoissonSystem, q_hat, u, v, w, open_mask):
@@ -683,8 +690,8 @@ def apply_displacement_gradient(system: PoissonSystem, q_hat, u, v, w, open_mask
     ``apply_pressure_gradient`` would move the liquid by in one step of dt, for q_hat
     solving the system with the volume source alone (sim.volume_mode=position)."""
     for axis, vel in enumerate((u, v, w)):
-        _apply_gradient_fluid(vel, axis, system.cells, system.index, q_hat, system.lo,
-                              system.dx, system.flags, open_mask, system.ghost_phi,
+        _apply_gradient_fluid(vel, axis, system.cells, system.nbr, system.index, q_hat,
+                              system.lo, system.dx, system.flags, open_mask, system.ghost_phi,
                               system.theta_min)
 
 

@@ -397,16 +397,19 @@ class Simulation:
 
     def _g2p_advect(self, u_old, dt, disp=None):
         """The fast path's G2P and advection in one pass (particles.g2p_advect), with the
-        position correction's displacement ``disp`` where given (the same pass: no second
-        one over the particles, as ``_displace`` makes; obstacles push the particles out
-        once, after both moves, where ``_displace`` pushes after each)."""
+        position correction's displacement ``disp`` where given, along sim.volume_path (the
+        same pass: no second one over the particles; obstacles push the particles out once,
+        after both moves, where the reference path's rk2 ``_displace`` pushes after each)."""
         gone = np.zeros(self.pos.shape[0], np.bool_)
         T = numba.get_num_threads()
         bounds = np.empty((T, 2, 3))
+        if disp is None:
+            extra = ()
+        else:
+            extra = (*disp, self.params.volume_path == "start")
         particles.g2p_advect(self.pos, self.vel, *self.u, *u_old, self.dx, dt,
                              self.params.flip_ratio, self.extent, self.open_mask, gone,
-                             self._key, np.asarray(self.grid.shape, np.int64), bounds,
-                             *(disp if disp is not None else ()))
+                             self._key, np.asarray(self.grid.shape, np.int64), bounds, *extra)
         self._bounds = np.stack([bounds[:, 0].min(axis=0), bounds[:, 1].max(axis=0)])
         return gone
 
@@ -446,6 +449,18 @@ class Simulation:
         if self.fast:  # (the displacement in the same pass)
             with self._timed("g2p_advect"):
                 gone = self._g2p_advect(u_old, dt, disp)
+                self._advect(dt, gone)
+        elif disp is not None and self.params.volume_path == "start":
+            with self._timed("volume"):  # where each particle stands now
+                d0 = np.empty_like(self.pos)
+                particles.displacement_at(self.pos, *disp, self.dx, d0)
+            with self._timed("g2p"):
+                self._transfer_to_particles(u_old)
+            with self._timed("advect"):
+                gone = np.zeros(self.pos.shape[0], np.bool_)
+                particles.advect(self.pos, *self.u, self.dx, dt, self.extent, self.open_mask,
+                                 gone)
+                particles.displace(self.pos, d0, self.dx, self.extent, self.open_mask, gone)
                 self._advect(dt, gone)
         else:
             with self._timed("g2p"):
