@@ -139,6 +139,44 @@ def test_displacement_from_the_start_keeps_the_rk2_paths_volume(compose_sim_cfg)
     assert np.abs(a - b).max() < 3e-3, np.abs(a - b).max()
 
 
+def test_volume_correction_once_a_frame(compose_sim_cfg):
+    """sim.volume_every=frame: the position correction's solve runs on each frame's last
+    substep only, and still holds the volume (the frames' volume within 2% of the
+    every-substep run's); a step called on its own corrects; other values are refused."""
+    from neuroflip.learn.nn_solver import NNSolver
+    from neuroflip.sim.errors import ConfigError
+    from neuroflip.sim.solvers import PCGSolver
+
+    rows, calls = {}, {}
+    for every in ("step", "frame"):
+        sim = build_simulation(compose_sim_cfg("scene=dam_break", "resolution=24",
+                                               f"sim.volume_every={every}"),
+                               solver=NNSolver(warmup_frames=2))
+        n = []
+        solve = PCGSolver.solve
+
+        def counted(self, system, x0=None, n=n, solve=solve):
+            n.append(1)
+            return solve(self, system, x0)
+
+        rows[every] = [sim.advance_frame() for _ in range(2)]
+        sim._volume_solver.solve = counted.__get__(sim._volume_solver)
+        rows[every] += [sim.advance_frame() for _ in range(12)]
+        calls[every] = (len(n), sum(r["substeps"] for r in rows[every][2:]))
+        if every == "frame":
+            before = len(n)
+            sim.step(sim.cfl_dt())
+            assert len(n) == before + 1
+    assert calls["step"][0] == calls["step"][1]  # every substep
+    assert calls["frame"][0] == 12 < calls["frame"][1]  # once a frame
+    a = np.array([r["volume_ratio"] for r in rows["frame"]])
+    b = np.array([r["volume_ratio"] for r in rows["step"]])
+    assert np.abs(a - b).max() < 0.02, np.abs(a - b).max()
+    with pytest.raises(ConfigError, match="sim.volume_every"):
+        build_simulation(compose_sim_cfg("scene=dam_break", "resolution=16",
+                                         "sim.volume_every=sometimes"))
+
+
 def test_warm_started_position_solve_keeps_the_volume(compose_sim_cfg):
     """sim.volume_warm_start (default): the position correction's solve (the network's
     volume correction) starts from the last step's potential. With the network it meets

@@ -18,5 +18,6 @@ volume_mode: auto          # what the correction changes. velocity: the source e
 volume_tol: 0.01           # position: relative residual of that solve (MIC(0)-PCG)
 volume_warm_start: true    # position: that solve starts from the last step's potential (false: from zero, as before 2026-12-17)
 volume_path: start         # position: each particle moves by the displacement where it was when the step measured the density (start: one sample, in G2P's pass), or along an RK2 path through it after the velocity's move (rk2: two more samples, the path before 2026-12-17 evening)
+volume_every: step         # position: the second solve every substep (step), or on each frame's last substep only (frame: the frame's excess taken out at once)
 jitter: 0.05         # particle seeding: random offset within the sub-cell, 1 = anywhere .. 0 = at its centre
 surface_band: 2.0    # particle seeding: sub-cells within this many cells of the liquid surface sit at their centre (no jitter)

@@ -150,6 +150,7 @@ class SimParams:
     volume_tol: float = 0.01  # position: the relative residual of its displacement solve
     volume_warm_start: bool = True  # position: that solve starts from the last step's answer
     volume_path: str = "start"  # position: where a particle reads its displacement (start | rk2)
+    volume_every: str = "step"  # position: correct every substep, or on a frame's last (frame)
     jitter: float = 0.05  # seeding: particles anywhere in their sub-cell (1) .. at its centre (0)
     surface_band: float = 2.0  # seeding: cells below the surface seeded unjittered
     kernels: str = "fast"  # fast | reference: the step's kernels (debug: the previous ones)
@@ -169,6 +170,7 @@ class SimParams:
                   ("volume_mode", p.volume_mode in VOLUME_MODES, f"one of {list(VOLUME_MODES)}"),
                   ("volume_tol", 0 < p.volume_tol < 1, "a number in (0, 1)"),
                   ("volume_path", p.volume_path in VOLUME_PATHS, f"one of {list(VOLUME_PATHS)}"),
+                  ("volume_every", p.volume_every in VOLUME_EVERY, f"one of {list(VOLUME_EVERY)}"),
                   ("jitter", 0 <= p.jitter <= 1, "a number in [0, 1]"),
                   ("surface_band", p.surface_band >= 0, "a number >= 0 (cells)"),
                   ("kernels", p.kernels in KERNELS, f"one of {list(KERNELS)}")]
@@ -190,6 +192,9 @@ VOLUME_MODES = ("auto", "velocity", "position")
 # its density (one sample, with G2P's weights); rk2 = an RK2 path through it from the
 # particle's advected position (two samples; the path before 2026-12-17 evening)
 VOLUME_PATHS = ("start", "rk2")
+# position mode: the second solve every substep, or once a frame, on its last substep (the
+# excess of the frame's substeps taken out at once)
+VOLUME_EVERY = ("step", "frame")
 KERNELS = ("fast", "reference")
 LOW_JITTER = 0.5  # below this, the seeding is regular enough to need the volume correction
 

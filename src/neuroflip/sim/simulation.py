@@ -111,6 +111,8 @@ class Simulation:
         self._disp = None  # the position correction's face displacements and masks
         self._disp_valid = None
         self._volume_solver = None
+        # whether this step ends a frame (advance_frame says; a step called alone does)
+        self._frame_end = True
         self.last_system = None
         self.snapshot_live = False  # keep copies of each system's live grids (benches)
         self.last_result = None
@@ -359,8 +361,8 @@ class Simulation:
         if self.params.volume_warm_start:
             self._q_prev.fill(0.0)
             poisson.scatter_to_grid(q, q_sys.cells, self._q_prev)
-        for a in range(3):
-            self._disp[a].fill(0.0)
+        for a in range(3):  # (the box's faces: every reader lies inside it)
+            self._disp[a][boundary.box_slices(self.lo, self.hi, a)] = 0.0
         poisson.apply_displacement_gradient(q_sys, q, *self._disp, self.open_mask)
         self._extrapolate(True, self._disp, self._disp_valid)
         self._enforce_boundaries(self._disp)
@@ -444,8 +446,9 @@ class Simulation:
             self._project(system, result)
             self._extrapolate(after_projection=True)
             self._enforce_boundaries()
-        with self._timed("volume"):
-            disp = self._volume_displacement(system)
+        with self._timed("volume"):  # (sim.volume_every=frame: the frame's last substep)
+            disp = (self._volume_displacement(system)
+                    if self.params.volume_every == "step" or self._frame_end else None)
         if self.fast:  # (the displacement in the same pass)
             with self._timed("g2p_advect"):
                 gone = self._g2p_advect(u_old, dt, disp)
@@ -509,7 +512,9 @@ class Simulation:
                                       f"CFL {self.params.cfl} needs {substeps + left} substeps, "
                                       f"more than sim.max_substeps={self.params.max_substeps}")
             dt = remaining / left
+            self._frame_end = left == 1
             system, result = self.step(dt)
+            self._frame_end = True
             if on_step is not None:
                 on_step(system, result, substeps)
             substeps += 1
