@@ -513,8 +513,10 @@ class Simulation:
                                       f"more than sim.max_substeps={self.params.max_substeps}")
             dt = remaining / left
             self._frame_end = left == 1
-            system, result = self.step(dt)
-            self._frame_end = True
+            try:
+                system, result = self.step(dt)
+            finally:
+                self._frame_end = True
             if on_step is not None:
                 on_step(system, result, substeps)
             substeps += 1
