@@ -180,8 +180,9 @@ def test_volume_correction_once_a_frame(compose_sim_cfg):
 def test_warm_started_position_solve_keeps_the_volume(compose_sim_cfg):
     """sim.volume_warm_start (default): the position correction's solve (the network's
     volume correction) starts from the last step's potential. With the network it meets
-    the same bound in fewer iterations over a run (R = 80: 108 against 150 over 5
-    frames), and the run's volume curve stays within 0.5% of the cold-started one's."""
+    the same bound in fewer iterations over a run (R = 80, at the 1e-2 of then: 108
+    against 150 over 5 frames), and the run's volume curve stays within 0.5% of the
+    cold-started one's."""
     from neuroflip.learn.nn_solver import NNSolver
     from neuroflip.sim.solvers import PCGSolver
 

@@ -15,7 +15,7 @@ surface_fit: splat   # phi from the particles' volume fraction: splat = the spla
 volume_correction: true   # the rest-density correction: overfull cells push apart, underfull interior ones pull together
 volume_stiffness: 1.0      # share of each cell's volume error (f - 1) corrected per step, in [0, 1]
 volume_mode: auto          # what the correction changes. velocity: the source enters the pressure solve (d_hat) and the particles carry its velocity on; position: a second, separate solve moves the particles (after Kugelstadt et al. 2019), their velocities untouched, the pressure solve the velocity's alone; auto: velocity for a solver that iterates to a tolerance (PCG, hybrid, Jacobi/GS with a tol), position for any other (the network, a fixed count of sweeps: a velocity-carried correction compounds their residual and the run blows up)
-volume_tol: 0.01           # position: relative residual of that solve (MIC(0)-PCG)
+volume_tol: 0.1            # position: relative residual of that solve (MIC(0)-PCG; warm-started, so what a step leaves the next one takes on: 0.1 keeps the network's volume rows of 0.01 at two thirds of the cost, 2026-12-17 evening; 0.01 before)
 volume_warm_start: true    # position: that solve starts from the last step's potential (false: from zero, as before 2026-12-17)
 volume_path: start         # position: each particle moves by the displacement where it was when the step measured the density (start: one sample, in G2P's pass), or along an RK2 path through it after the velocity's move (rk2: two more samples, the path before 2026-12-17 evening)
 volume_every: step         # position: the second solve every substep (step), or on each frame's last substep only (frame: the frame's excess taken out at once)

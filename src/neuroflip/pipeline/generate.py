@@ -37,7 +37,8 @@ SPLITS = ("train", "val", "test")
 # the code did before the key existed: an index written before then has these values
 SIM_KEYS_ADDED = {"free_surface": "cell", "volume_correction": False, "volume_stiffness": 0.5,
                   "jitter": 1.0, "surface_fit": "linear", "surface_band": 0.0,
-                  "thin_sheets": False, "volume_mode": "velocity", "volume_tol": 0.01}
+                  "thin_sheets": False, "volume_mode": "velocity", "volume_tol": 0.01,
+                  "volume_warm_start": False, "volume_path": "rk2", "volume_every": "step"}
 
 
 # keys of the preset and the top level added later, with the values of the code before

@@ -147,7 +147,7 @@ class SimParams:
     volume_correction: bool = True  # the rest-density correction (sim/poisson.py)
     volume_stiffness: float = 1.0  # the share of a cell's volume error corrected per step
     volume_mode: str = "auto"  # auto | position | velocity: what the correction changes
-    volume_tol: float = 0.01  # position: the relative residual of its displacement solve
+    volume_tol: float = 0.1  # position: the relative residual of its displacement solve
     volume_warm_start: bool = True  # position: that solve starts from the last step's answer
     volume_path: str = "start"  # position: where a particle reads its displacement (start | rk2)
     volume_every: str = "step"  # position: correct every substep, or on a frame's last (frame)
