@@ -111,8 +111,6 @@ class Simulation:
         self._disp = None  # the position correction's face displacements and masks
         self._disp_valid = None
         self._volume_solver = None
-        # whether this step ends a frame (advance_frame says; a step called alone does)
-        self._frame_end = True
         self.last_system = None
         self.snapshot_live = False  # keep copies of each system's live grids (benches)
         self.last_result = None
@@ -416,8 +414,10 @@ class Simulation:
         return gone
 
     # ------------------------------------------------------------ the step
-    def step(self, dt):
-        """One FLIP step of dt seconds (Algorithm 1 of the paper, solve at line 7)."""
+    def step(self, dt, frame_end=True):
+        """One FLIP step of dt seconds (Algorithm 1 of the paper, solve at line 7);
+        ``frame_end``: whether it ends a frame (advance_frame says; sim.volume_every=frame
+        corrects the volume on those steps only)."""
         if self.dt_prev:
             self.p_prev *= (dt / self.dt_prev) ** 2  # p_hat scales with dt^2
         with self._timed("p2g"):
@@ -448,7 +448,7 @@ class Simulation:
             self._enforce_boundaries()
         with self._timed("volume"):  # (sim.volume_every=frame: the frame's last substep)
             disp = (self._volume_displacement(system)
-                    if self.params.volume_every == "step" or self._frame_end else None)
+                    if self.params.volume_every == "step" or frame_end else None)
         if self.fast:  # (the displacement in the same pass)
             with self._timed("g2p_advect"):
                 gone = self._g2p_advect(u_old, dt, disp)
@@ -512,11 +512,7 @@ class Simulation:
                                       f"CFL {self.params.cfl} needs {substeps + left} substeps, "
                                       f"more than sim.max_substeps={self.params.max_substeps}")
             dt = remaining / left
-            self._frame_end = left == 1
-            try:
-                system, result = self.step(dt)
-            finally:
-                self._frame_end = True
+            system, result = self.step(dt, frame_end=left == 1)
             if on_step is not None:
                 on_step(system, result, substeps)
             substeps += 1
