@@ -84,6 +84,15 @@ def _move(pos, gone, p, x, y, z, eps, extent, open_mask):
     return x, y, z
 
 
+@njit(inline="always", cache=True)
+def _rk2_target(uf, vf, wf, x, y, z, dt, inv_dx, nx, ny, nz):
+    """Where the midpoint (RK2) step of dt through the flat face grids takes (x, y, z)."""
+    a, b, c = sample_velocity_flat(uf, vf, wf, x, y, z, inv_dx, nx, ny, nz)
+    a, b, c = sample_velocity_flat(uf, vf, wf, x + 0.5 * dt * a, y + 0.5 * dt * b,
+                                   z + 0.5 * dt * c, inv_dx, nx, ny, nz)
+    return x + dt * a, y + dt * b, z + dt * c
+
+
 @njit(parallel=True, cache=True)
 def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
     """Midpoint (RK2) advection through the grid velocity; walls clamp, open sides flag
@@ -94,11 +103,9 @@ def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
     nx, ny, nz = v.shape[0], u.shape[1], u.shape[2]
     uf, vf, wf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
     for p in prange(pos.shape[0]):
-        x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
-        a, b, c = sample_velocity_flat(uf, vf, wf, x, y, z, inv_dx, nx, ny, nz)
-        a, b, c = sample_velocity_flat(uf, vf, wf, x + 0.5 * dt * a, y + 0.5 * dt * b,
-                                       z + 0.5 * dt * c, inv_dx, nx, ny, nz)
-        _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent, open_mask)
+        tx, ty, tz = _rk2_target(uf, vf, wf, pos[p, 0], pos[p, 1], pos[p, 2], dt, inv_dx,
+                                 nx, ny, nz)
+        _move(pos, gone, p, tx, ty, tz, eps, extent, open_mask)
 
 
 @njit(parallel=True, cache=True)
@@ -180,11 +187,8 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
                 nxp, nyp, nzp = _move(pos, gone, p, nxp + qa, nyp + qb, nzp + qc, eps, extent,
                                       open_mask)
             elif displace and not gone[p]:  # (``advect``'s RK2 step, dt = 1)
-                a, b, c = sample_velocity_flat(df, dvf, dwf, nxp, nyp, nzp, inv_dx, nx, ny, nz)
-                a, b, c = sample_velocity_flat(df, dvf, dwf, nxp + 0.5 * a, nyp + 0.5 * b,
-                                               nzp + 0.5 * c, inv_dx, nx, ny, nz)
-                nxp, nyp, nzp = _move(pos, gone, p, nxp + a, nyp + b, nzp + c, eps, extent,
-                                      open_mask)
+                tx, ty, tz = _rk2_target(df, dvf, dwf, nxp, nyp, nzp, 1.0, inv_dx, nx, ny, nz)
+                nxp, nyp, nzp = _move(pos, gone, p, tx, ty, tz, eps, extent, open_mask)
             key[p] = cell_key(nxp, nyp, nzp, inv_dx, nx, ny, nz)
             l0, l1, l2 = min(l0, nxp), min(l1, nyp), min(l2, nzp)
             h0, h1, h2 = max(h0, nxp), max(h1, nyp), max(h2, nzp)
