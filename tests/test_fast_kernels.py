@@ -212,6 +212,16 @@ def test_extrapolation_in_one_call_equals_layer_by_layer():
             boundary.extrapolate_fast(b_vel, b_valid, axis, lo, hi, 3)
             np.testing.assert_array_equal(b_vel, a_vel)
             np.testing.assert_array_equal(b_valid, a_valid)
+            # a second field known on the same faces, in the same pass: what its own call
+            # gives it (the displacement beside the velocity after the projection)
+            other = rng.standard_normal(shape)
+            c_vel, c_other, c_valid = vel.copy(), other.copy(), valid.copy()
+            d_other, d_valid = other.copy(), valid.copy()
+            boundary.extrapolate_fast(c_vel, c_valid, axis, lo, hi, 3, c_other)
+            boundary.extrapolate(d_other, d_valid, axis, lo, hi, 3)
+            np.testing.assert_array_equal(c_vel, a_vel)
+            np.testing.assert_array_equal(c_other, d_other)
+            np.testing.assert_array_equal(c_valid, a_valid)
 
 
 def test_box_difference_is_exact():

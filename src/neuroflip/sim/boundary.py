@@ -192,12 +192,27 @@ def _candidate_rows(valid, i0, i1, j0, j1, k0, k1, layers, clo, chi):
             chi[a, b] = min(k1, hi_ + layers + 1) if hi_ >= lo_ else clo[a, b]
 
 
+@njit(inline="always", cache=True)
+def _known(valid, vel, vel2, i, j, k, layer, s, s2, c):
+    """Face (i, j, k)'s share of a layer's mean: added where it was known before the
+    layer (marked 1..layer), in both fields (``vel2`` None: one field)."""
+    q = valid[i, j, k]
+    if q != 0 and q <= layer:
+        s += vel[i, j, k]
+        if vel2 is not None:
+            s2 += vel2[i, j, k]
+        c += 1
+    return s, s2, c
+
+
 @njit(parallel=True, cache=True)
-def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers):
+def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2):
     """All layers of ``extrapolate`` in one call: a face filled in layer L is marked L + 1
     and read from layer L + 1 on, so no pass is needed to promote the marks (the same
     values as layer-by-layer: within a layer, only faces known before it are read).
-    Each row is visited only over the k-range extrapolation can reach (_candidate_rows)."""
+    Each row is visited only over the k-range extrapolation can reach (_candidate_rows).
+    ``vel2`` (None or a second field of vel's shape known on the same faces) is filled
+    from the same neighbours in the same pass: what a second call would give it."""
     nx, ny, nz = vel.shape
     clo = np.empty((i1 - i0, j1 - j0), np.int64)
     chi = np.empty((i1 - i0, j1 - j0), np.int64)
@@ -208,56 +223,43 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers):
                 for k in range(clo[i - i0, j - j0], chi[i - i0, j - j0]):
                     if valid[i, j, k] != 0:
                         continue
-                    s = 0.0
-                    c = 0
+                    s, s2, c = 0.0, 0.0, 0
                     if i > 0:
-                        q = valid[i - 1, j, k]
-                        if q != 0 and q <= layer:
-                            s += vel[i - 1, j, k]
-                            c += 1
+                        s, s2, c = _known(valid, vel, vel2, i - 1, j, k, layer, s, s2, c)
                     if i < nx - 1:
-                        q = valid[i + 1, j, k]
-                        if q != 0 and q <= layer:
-                            s += vel[i + 1, j, k]
-                            c += 1
+                        s, s2, c = _known(valid, vel, vel2, i + 1, j, k, layer, s, s2, c)
                     if j > 0:
-                        q = valid[i, j - 1, k]
-                        if q != 0 and q <= layer:
-                            s += vel[i, j - 1, k]
-                            c += 1
+                        s, s2, c = _known(valid, vel, vel2, i, j - 1, k, layer, s, s2, c)
                     if j < ny - 1:
-                        q = valid[i, j + 1, k]
-                        if q != 0 and q <= layer:
-                            s += vel[i, j + 1, k]
-                            c += 1
+                        s, s2, c = _known(valid, vel, vel2, i, j + 1, k, layer, s, s2, c)
                     if k > 0:
-                        q = valid[i, j, k - 1]
-                        if q != 0 and q <= layer:
-                            s += vel[i, j, k - 1]
-                            c += 1
+                        s, s2, c = _known(valid, vel, vel2, i, j, k - 1, layer, s, s2, c)
                     if k < nz - 1:
-                        q = valid[i, j, k + 1]
-                        if q != 0 and q <= layer:
-                            s += vel[i, j, k + 1]
-                            c += 1
+                        s, s2, c = _known(valid, vel, vel2, i, j, k + 1, layer, s, s2, c)
                     if c > 0:
                         vel[i, j, k] = s / c
+                        if vel2 is not None:
+                            vel2[i, j, k] = s2 / c
                         valid[i, j, k] = layer + 1
     for i in prange(i0, i1):
         for j in range(j0, j1):
             for k in range(k0, k1):
                 if valid[i, j, k] == 0:
                     vel[i, j, k] = 0.0
+                    if vel2 is not None:
+                        vel2[i, j, k] = 0.0
                 else:
                     valid[i, j, k] = 1
 
 
-def extrapolate_fast(vel, valid, axis, lo, hi, layers):
-    """``extrapolate`` in one kernel call (the same values)."""
+def extrapolate_fast(vel, valid, axis, lo, hi, layers, vel2=None):
+    """``extrapolate`` in one kernel call (the same values). ``vel2``: a second field
+    known on the same faces (the position correction's displacement after the
+    projection), filled in the same pass as a second call would fill it."""
     i1 = hi[0] + (1 if axis == 0 else 0)
     j1 = hi[1] + (1 if axis == 1 else 0)
     k1 = hi[2] + (1 if axis == 2 else 0)
-    _extrapolate_layers(vel, valid, lo[0], i1, lo[1], j1, lo[2], k1, int(layers))
+    _extrapolate_layers(vel, valid, lo[0], i1, lo[1], j1, lo[2], k1, int(layers), vel2)
 
 
 @njit(parallel=True, cache=True)

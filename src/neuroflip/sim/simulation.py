@@ -111,6 +111,7 @@ class Simulation:
         self._disp = None  # the position correction's face displacements and masks
         self._disp_valid = None
         self._volume_solver = None
+        self._q_cells = None  # the FLUID cells the last potential was scattered to
         self.last_system = None
         self.snapshot_live = False  # keep copies of each system's live grids (benches)
         self.last_result = None
@@ -225,16 +226,21 @@ class Simulation:
         if self.params.free_surface == "ghost":
             boundary.unmark_outside(self.flags, self._phi, self.lo, self.hi)
 
-    def _extrapolate(self, after_projection, u=None, valid=None):
+    def _extrapolate(self, after_projection, u=None, valid=None, also=None):
         """Fill the faces beyond the liquid from the known ones; ``u``, ``valid``: other
-        face fields than the velocity's (the position correction's displacement)."""
+        face fields than the velocity's (the position correction's displacement).
+        ``also`` (fast path, after the projection): a second field known on the same
+        faces, the displacement, filled in the same pass (as its own call would)."""
         u = self.u if u is None else u
         valid = self.valid if valid is None else valid
         for a in range(3):
             if after_projection:
                 boundary.fluid_face_mask(valid[a], a, self.flags, self.lo, self.hi)
-            fill = boundary.extrapolate_fast if self.fast else boundary.extrapolate
-            fill(u[a], valid[a], a, self.lo, self.hi, self.layers)
+            if self.fast:
+                boundary.extrapolate_fast(u[a], valid[a], a, self.lo, self.hi, self.layers,
+                                          None if also is None else also[a])
+            else:
+                boundary.extrapolate(u[a], valid[a], a, self.lo, self.hi, self.layers)
 
     def _velocity_before_forces(self):
         """A copy of the face velocities before the forces (FLIP's u_old). The fast path
@@ -336,18 +342,20 @@ class Simulation:
         poisson.apply_pressure_gradient(system, result.p, *self.u, self.open_mask)
         self.p_prev = system.to_grid(result.p)
 
-    def _volume_displacement(self, system):
+    def _volume_displacement(self, system, extrapolate=True):
         """sim.volume_mode=position: the particles' displacement (m, on the faces) that
         takes the volume source out, from a second solve with the step's operator and the
         source alone (Kugelstadt et al. 2019's density projection, on this grid's ghost-fluid
         operator). It changes positions only: no velocity carries it to later steps, so an
-        inexact pressure solve cannot integrate it. None where nothing is to correct."""
+        inexact pressure solve cannot integrate it. None where nothing is to correct.
+        ``extrapolate=False``: on the FLUID faces only (the fast path fills the rest in the
+        velocity's pass after the projection: the same FLUID faces are known in both)."""
         src = system.position_source
         if src.shape[0] == 0 or not np.any(src):
             return None
         if self._disp is None:
             self._disp = [np.zeros_like(a) for a in self.u]
-            self._disp_valid = [np.zeros_like(a) for a in self.valid]
+            self._disp_valid = None if self.fast else [np.zeros_like(a) for a in self.valid]
             self._volume_solver = PCGSolver(tol=self.params.volume_tol, max_iters=200)
             self._q_prev = np.zeros(self.grid.shape)
         q_sys = replace(system, d_hat=-src, position_source=poisson.NO_SOURCE, extras={},
@@ -356,14 +364,20 @@ class Simulation:
         # from step to step; a potential is a displacement's, no dt to rescale)
         x0 = q_sys.from_grid(self._q_prev) if self.params.volume_warm_start else None
         q = self._volume_solver.solve(q_sys, x0).p
-        if self.params.volume_warm_start:
-            self._q_prev.fill(0.0)
+        if self.params.volume_warm_start:  # (only the last scatter's cells are nonzero)
+            if self._q_cells is None:
+                self._q_prev.fill(0.0)
+            else:
+                poisson.scatter_to_grid(np.zeros(self._q_cells.shape[0]), self._q_cells,
+                                        self._q_prev)
             poisson.scatter_to_grid(q, q_sys.cells, self._q_prev)
+            self._q_cells = q_sys.cells
         for a in range(3):  # (the box's faces: every reader lies inside it)
             self._disp[a][boundary.box_slices(self.lo, self.hi, a)] = 0.0
         poisson.apply_displacement_gradient(q_sys, q, *self._disp, self.open_mask)
-        self._extrapolate(True, self._disp, self._disp_valid)
-        self._enforce_boundaries(self._disp)
+        if extrapolate:
+            self._extrapolate(True, self._disp, self._disp_valid)
+            self._enforce_boundaries(self._disp)
         return self._disp
 
     def _displace(self, disp):
@@ -444,11 +458,18 @@ class Simulation:
         system.live = system.live_copy() if self.snapshot_live else None
         with self._timed("project"):
             self._project(system, result)
-            self._extrapolate(after_projection=True)
-            self._enforce_boundaries()
+            if not self.fast:
+                self._extrapolate(after_projection=True)
+                self._enforce_boundaries()
         with self._timed("volume"):  # (sim.volume_every=frame: the frame's last substep)
-            disp = (self._volume_displacement(system)
+            disp = (self._volume_displacement(system, extrapolate=not self.fast)
                     if self.params.volume_every == "step" or frame_end else None)
+        if self.fast:  # the displacement's faces beyond the liquid in the velocity's pass
+            with self._timed("project"):
+                self._extrapolate(after_projection=True, also=disp)
+                self._enforce_boundaries()
+                if disp is not None:
+                    self._enforce_boundaries(disp)
         if self.fast:  # (the displacement in the same pass)
             with self._timed("g2p_advect"):
                 gone = self._g2p_advect(u_old, dt, disp)
