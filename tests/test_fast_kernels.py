@@ -224,6 +224,34 @@ def test_extrapolation_in_one_call_equals_layer_by_layer():
             np.testing.assert_array_equal(c_valid, a_valid)
 
 
+def test_extrapolation_layers_beside_the_last_layers_marks_only():
+    """Each layer visits only the faces beside the last layer's marks: the same values as
+    the layer-by-layer reference for blobs of known faces, 1 to 5 layers, known faces just
+    beyond the box, and a second field filled in the same pass."""
+    rng = np.random.default_rng(11)
+    for axis in range(3):
+        shape = [14, 12, 13]
+        shape[axis] += 1
+        g = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1)
+        ball = (np.linalg.norm(g - np.array([6.0, 4.0, 7.0]), axis=-1) < 3.5)
+        slab = g[..., 1] < 3  # a pool: long rows of known faces
+        holes = ball & (rng.random(shape) < 0.7)  # a splash with gaps inside it
+        for known in (ball, slab | ball, holes):
+            valid = known.astype(np.uint8)
+            vel, other = rng.standard_normal(shape), rng.standard_normal(shape)
+            for lo, hi in ((np.array([0, 0, 0]), np.array([14, 12, 13])),
+                           (np.array([3, 2, 4]), np.array([11, 9, 10]))):
+                for layers in (1, 2, 3, 5):
+                    a_vel, a_valid, a_other = vel.copy(), valid.copy(), other.copy()
+                    boundary.extrapolate(a_vel, a_valid, axis, lo, hi, layers)
+                    boundary.extrapolate(a_other, valid.copy(), axis, lo, hi, layers)
+                    b_vel, b_valid, b_other = vel.copy(), valid.copy(), other.copy()
+                    boundary.extrapolate_fast(b_vel, b_valid, axis, lo, hi, layers, b_other)
+                    np.testing.assert_array_equal(b_vel, a_vel)
+                    np.testing.assert_array_equal(b_valid, a_valid)
+                    np.testing.assert_array_equal(b_other, a_other)
+
+
 def test_box_difference_is_exact():
     rng = np.random.default_rng(11)
     for _ in range(50):

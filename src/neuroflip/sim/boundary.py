@@ -154,42 +154,52 @@ def extrapolate(vel, valid, axis, lo, hi, layers):
 
 
 @njit(parallel=True, cache=True)
-def _candidate_rows(valid, i0, i1, j0, j1, k0, k1, layers, clo, chi):
-    """Per (i, j) row of the box, the k-range [clo, chi) that extrapolation can reach:
-    a face filled in layer L <= layers has a known face within city-block distance L,
-    so within [kmin - layers, kmax + layers] of the known faces of the rows within
-    |di| + |dj| <= layers. Rows far from every known face get an empty range."""
-    ni, nj = i1 - i0, j1 - j0
-    kmin = np.empty((ni, nj), np.int64)
-    kmax = np.empty((ni, nj), np.int64)
-    for a in prange(ni):
-        for b in range(nj):
-            lo_ = k1
-            hi_ = k0 - 1
-            for k in range(k0, k1):
-                if valid[i0 + a, j0 + b, k] != 0:
-                    if k < lo_:
+def _known_rows(valid, i0, i1, j0, j1, k0, k1, flo, fhi):
+    """Per (i, j) row of the box and the rows one beyond it (flo[1 + i - i0, 1 + j - j0]),
+    the first and last k of its known faces within one face of the box along k (flo >
+    fhi: none, also for rows beyond the grid): a known face beyond the box fills the
+    face beside it inside the box, as in ``extrapolate``."""
+    nx, ny, nz = valid.shape
+    ka, kb = max(k0 - 1, 0), min(k1 + 1, nz)
+    for a in prange(i1 - i0 + 2):
+        for b in range(j1 - j0 + 2):
+            i, j = i0 + a - 1, j0 + b - 1
+            lo_, hi_ = kb, ka - 1
+            if 0 <= i < nx and 0 <= j < ny:
+                for k in range(ka, kb):
+                    if valid[i, j, k] != 0:
                         lo_ = k
-                    hi_ = k
-            kmin[a, b] = lo_
-            kmax[a, b] = hi_
-    for a in prange(ni):
-        for b in range(nj):
-            lo_ = k1
-            hi_ = k0 - 1
-            for da in range(-layers, layers + 1):
-                aa = a + da
-                if aa < 0 or aa >= ni:
-                    continue
-                r = layers - abs(da)
-                for db in range(-r, r + 1):
-                    bb = b + db
-                    if bb < 0 or bb >= nj or kmax[aa, bb] < kmin[aa, bb]:
-                        continue
-                    lo_ = min(lo_, kmin[aa, bb])
-                    hi_ = max(hi_, kmax[aa, bb])
-            clo[a, b] = max(k0, lo_ - layers)
-            chi[a, b] = min(k1, hi_ + layers + 1) if hi_ >= lo_ else clo[a, b]
+                        break
+                for k in range(kb - 1, lo_ - 1, -1):
+                    if valid[i, j, k] != 0:
+                        hi_ = k
+                        break
+            flo[a, b], fhi[a, b] = lo_, hi_
+
+
+@njit(inline="always", cache=True)
+def _layer_range(flo, fhi, a, b, k0, k1):
+    """The k-range [lo, hi) of box row (a, b) that a layer can fill, given each row's
+    range [flo, fhi] (indexed with ``_known_rows``' one-row border) of the faces the last
+    layer marked (for the first layer, the known ones): a face filled in this layer has
+    such a face beside it, along k in its own row or at its own k in one of the four
+    rows beside it."""
+    a += 1
+    b += 1
+    lo_, hi_ = k1, k0 - 1
+    if flo[a, b] <= fhi[a, b]:
+        lo_, hi_ = flo[a, b] - 1, fhi[a, b] + 1
+    if flo[a - 1, b] <= fhi[a - 1, b]:
+        lo_, hi_ = min(lo_, flo[a - 1, b]), max(hi_, fhi[a - 1, b])
+    if flo[a + 1, b] <= fhi[a + 1, b]:
+        lo_, hi_ = min(lo_, flo[a + 1, b]), max(hi_, fhi[a + 1, b])
+    if flo[a, b - 1] <= fhi[a, b - 1]:
+        lo_, hi_ = min(lo_, flo[a, b - 1]), max(hi_, fhi[a, b - 1])
+    if flo[a, b + 1] <= fhi[a, b + 1]:
+        lo_, hi_ = min(lo_, flo[a, b + 1]), max(hi_, fhi[a, b + 1])
+    if hi_ < lo_:
+        return k0, k0  # (nothing marked in this row or the four beside it)
+    return max(k0, lo_), min(k1, hi_ + 1)
 
 
 @njit(inline="always", cache=True)
@@ -210,17 +220,27 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2):
     """All layers of ``extrapolate`` in one call: a face filled in layer L is marked L + 1
     and read from layer L + 1 on, so no pass is needed to promote the marks (the same
     values as layer-by-layer: within a layer, only faces known before it are read).
-    Each row is visited only over the k-range extrapolation can reach (_candidate_rows).
+    A face still empty after layer L - 1 has no neighbour marked below L (it would have
+    been filled), so layer L can fill only the faces beside those layer L - 1 marked:
+    each row is visited over the k-range next to the last layer's marks in it and the
+    four rows beside it (``_layer_range``), the deeper layers over thin strips only.
     ``vel2`` (None or a second field of vel's shape known on the same faces) is filled
     from the same neighbours in the same pass: what a second call would give it."""
     nx, ny, nz = vel.shape
-    clo = np.empty((i1 - i0, j1 - j0), np.int64)
-    chi = np.empty((i1 - i0, j1 - j0), np.int64)
-    _candidate_rows(valid, i0, i1, j0, j1, k0, k1, layers, clo, chi)
+    ni, nj = i1 - i0, j1 - j0
+    # each row's range of the last layer's marks, and of this layer's (one-row border:
+    # faces beyond the box are never filled, so the border rows stay empty after layer 1)
+    flo = np.empty((ni + 2, nj + 2), np.int64)
+    fhi = np.empty((ni + 2, nj + 2), np.int64)
+    nlo = np.full((ni + 2, nj + 2), k1, np.int64)
+    nhi = np.full((ni + 2, nj + 2), k0 - 1, np.int64)
+    _known_rows(valid, i0, i1, j0, j1, k0, k1, flo, fhi)
     for layer in range(1, layers + 1):
         for i in prange(i0, i1):
             for j in range(j0, j1):
-                for k in range(clo[i - i0, j - j0], chi[i - i0, j - j0]):
+                a0, a1 = _layer_range(flo, fhi, i - i0, j - j0, k0, k1)
+                mlo, mhi = k1, k0 - 1
+                for k in range(a0, a1):
                     if valid[i, j, k] != 0:
                         continue
                     s, s2, c = 0.0, 0.0, 0
@@ -241,6 +261,14 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2):
                         if vel2 is not None:
                             vel2[i, j, k] = s2 / c
                         valid[i, j, k] = layer + 1
+                        mlo = min(mlo, k)
+                        mhi = k
+                nlo[1 + i - i0, 1 + j - j0], nhi[1 + i - i0, 1 + j - j0] = mlo, mhi
+        flo, nlo = nlo, flo
+        fhi, nhi = nhi, fhi
+        if layer == 1:  # (the border rows' known faces counted in layer 1 only)
+            nlo[:] = k1
+            nhi[:] = k0 - 1
     for i in prange(i0, i1):
         for j in range(j0, j1):
             for k in range(k0, k1):
