@@ -341,57 +341,69 @@ def _splat_flat(buf, b, di, dj, fx, fy, fz, value):
     buf[b + dj + three] += w * value
 
 
+@njit(inline="always", cache=True)
+def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw, dens, cnt,
+                    pmass):
+    """One particle's four splats (``_splat_ordered``); st: the buffers' element strides
+    (u0, u1, v0, v1, w0, w1, c0, c1)."""
+    su0, su1, sv0, sv1, sw0, sw1, sc0, sc1 = st
+    one = np.uint64(1)
+    two = np.uint64(2)
+    i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(
+        pos[p, 0], pos[p, 1], pos[p, 2], inv_dx, nx, ny, nz)
+    i, j, k, ci, cj, ck = i - o0, j - o1, k - o2, ci - o0, cj - o1, ck - o2
+    _splat_flat(bu, i * su0 + cj * su1 + two * ck, su0, su1, fx, cfy, cfz, vel[p, 0])
+    _splat_flat(bv, ci * sv0 + j * sv1 + two * ck, sv0, sv1, cfx, fy, cfz, vel[p, 1])
+    _splat_flat(bw, ci * sw0 + cj * sw1 + two * k, sw0, sw1, cfx, cfy, fz, vel[p, 2])
+    # the cell-centred volume fraction (the level set's source)
+    b = ci * sc0 + cj * sc1 + ck
+    gx, gy, gz = 1.0 - cfx, 1.0 - cfy, 1.0 - cfz
+    dens[b] += gx * gy * gz * pmass
+    dens[b + one] += gx * gy * cfz * pmass
+    dens[b + sc1] += gx * cfy * gz * pmass
+    dens[b + sc1 + one] += gx * cfy * cfz * pmass
+    b += sc0
+    dens[b] += cfx * gy * gz * pmass
+    dens[b + one] += cfx * gy * cfz * pmass
+    dens[b + sc1] += cfx * cfy * gz * pmass
+    dens[b + sc1 + one] += cfx * cfy * cfz * pmass
+    # the occupancy count: the particle's own cell
+    ii = np.uint64(min(max(int(pos[p, 0] * inv_dx), 0), nx - 1)) - o0
+    jj = np.uint64(min(max(int(pos[p, 1] * inv_dx), 0), ny - 1)) - o1
+    kk = np.uint64(min(max(int(pos[p, 2] * inv_dx), 0), nz - 1)) - o2
+    cnt[ii * sc0 + jj * sc1 + kk] += 1
+
+
 @njit(parallel=True, cache=True)
 def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu, bv, bw, dens,
-                   cnt, pmass):
-    """Splat the particles in ``order`` chunk by chunk of x-slabs (``edges``), even chunks
-    then odd ones; bu/bv/bw: flat interleaved face buffers of the box, dens/cnt: flat box
-    cells. Each particle's face and centre indices and fractions are found once
-    (``interp.mac_bases``) for its four splats."""
+                   cnt, pmass, sorted_=False):
+    """Splat the particles in ``order`` (``sorted_``: in storage order, no index array
+    read) chunk by chunk of x-slabs (``edges``), even chunks then odd ones; bu/bv/bw: flat
+    interleaved face buffers of the box, dens/cnt: flat box cells. Each particle's face
+    and centre indices and fractions are found once (``interp.mac_bases``) for its four
+    splats."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     o0, o1, o2 = np.uint64(lo[0]), np.uint64(lo[1]), np.uint64(lo[2])
     by, bz = bshape[1], bshape[2]
     plane = by * bz
     nch = edges.shape[0] - 1
-    two = np.uint64(2)
     # element strides of the box buffers: u (bx+1, by, bz, 2), v (bx, by+1, bz, 2),
     # w (bx, by, bz+1, 2), cells (bx, by, bz)
-    su0, su1 = np.uint64(2 * by * bz), np.uint64(2 * bz)
-    sv0, sv1 = np.uint64(2 * (by + 1) * bz), np.uint64(2 * bz)
-    sw0, sw1 = np.uint64(2 * by * (bz + 1)), np.uint64(2 * (bz + 1))
-    sc0, sc1 = np.uint64(by * bz), np.uint64(bz)
-    one = np.uint64(1)
+    st = (np.uint64(2 * by * bz), np.uint64(2 * bz), np.uint64(2 * (by + 1) * bz),
+          np.uint64(2 * bz), np.uint64(2 * by * (bz + 1)), np.uint64(2 * (bz + 1)),
+          np.uint64(by * bz), np.uint64(bz))
     for colour in range(2):
         for c in prange((nch - colour + 1) // 2):
             ch = 2 * c + colour
-            for q in range(start[edges[ch] * plane], start[edges[ch + 1] * plane]):
-                p = order[q]
-                i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(
-                    pos[p, 0], pos[p, 1], pos[p, 2], inv_dx, nx, ny, nz)
-                i, j, k, ci, cj, ck = i - o0, j - o1, k - o2, ci - o0, cj - o1, ck - o2
-                _splat_flat(bu, i * su0 + cj * su1 + two * ck, su0, su1, fx, cfy, cfz,
-                            vel[p, 0])
-                _splat_flat(bv, ci * sv0 + j * sv1 + two * ck, sv0, sv1, cfx, fy, cfz,
-                            vel[p, 1])
-                _splat_flat(bw, ci * sw0 + cj * sw1 + two * k, sw0, sw1, cfx, cfy, fz,
-                            vel[p, 2])
-                # the cell-centred volume fraction (the level set's source)
-                b = ci * sc0 + cj * sc1 + ck
-                gx, gy, gz = 1.0 - cfx, 1.0 - cfy, 1.0 - cfz
-                dens[b] += gx * gy * gz * pmass
-                dens[b + one] += gx * gy * cfz * pmass
-                dens[b + sc1] += gx * cfy * gz * pmass
-                dens[b + sc1 + one] += gx * cfy * cfz * pmass
-                b += sc0
-                dens[b] += cfx * gy * gz * pmass
-                dens[b + one] += cfx * gy * cfz * pmass
-                dens[b + sc1] += cfx * cfy * gz * pmass
-                dens[b + sc1 + one] += cfx * cfy * cfz * pmass
-                # the occupancy count: the particle's own cell
-                ii = np.uint64(min(max(int(pos[p, 0] * inv_dx), 0), nx - 1)) - o0
-                jj = np.uint64(min(max(int(pos[p, 1] * inv_dx), 0), ny - 1)) - o1
-                kk = np.uint64(min(max(int(pos[p, 2] * inv_dx), 0), nz - 1)) - o2
-                cnt[ii * sc0 + jj * sc1 + kk] += 1
+            q0, q1 = start[edges[ch] * plane], start[edges[ch + 1] * plane]
+            if sorted_:
+                for p in range(q0, q1):
+                    _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv,
+                                    bw, dens, cnt, pmass)
+            else:
+                for q in range(q0, q1):
+                    _splat_particle(pos, vel, order[q], inv_dx, nx, ny, nz, o0, o1, o2, st,
+                                    bu, bv, bw, dens, cnt, pmass)
 
 
 @njit(parallel=True, cache=True)
@@ -424,6 +436,9 @@ def _copy_cells(dens, cnt, out_dens, out_cnt, lo):
                 cnt[i, j, k] = 0
 
 
+_NO_ORDER = np.zeros(0, np.int32)  # (p2g_sorted: the order the splat does not read)
+
+
 class SplatBuffers:
     """The box buffers of ``p2g_ordered``, kept from step to step: the reduction leaves
     them zeroed, so a step whose box has the shape of the last one's needs no new
@@ -445,7 +460,8 @@ def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buf
     """``p2g`` through a cell order (``cell_order``): the same fields (the sums taken in
     cell order), one set of box buffers splatted slab-chunk by slab-chunk in two colours,
     each face's weight and weighted velocity side by side in memory. ``buffers``
-    (a SplatBuffers) keeps them for the next call."""
+    (a SplatBuffers) keeps them for the next call. ``order`` None: the particles are
+    already in cell order (``p2g_sorted``), read with no index array between."""
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
     if np.any(hi <= lo):
@@ -453,9 +469,10 @@ def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buf
     bx, by, bz = (int(x) for x in hi - lo)
     bu, bv, bw, dens, cnt = (buffers or SplatBuffers()).get(bx, by, bz)
     edges = slab_chunks(start, hi - lo, 8 * numba.get_num_threads())
-    _splat_ordered(pos, vel, order, 1.0 / dx, np.asarray(shape, np.int64), lo, hi - lo, start,
-                   edges, bu.reshape(-1), bv.reshape(-1), bw.reshape(-1), dens.reshape(-1),
-                   cnt.reshape(-1), pmass)
+    _splat_ordered(pos, vel, _NO_ORDER if order is None else order, 1.0 / dx,
+                   np.asarray(shape, np.int64), lo, hi - lo, start, edges, bu.reshape(-1),
+                   bv.reshape(-1), bw.reshape(-1), dens.reshape(-1), cnt.reshape(-1), pmass,
+                   order is None)
     u, v, w, valid_u, valid_v, valid_w, density, count = out
     _reduce_interleaved(bu, u, valid_u, lo)
     _reduce_interleaved(bv, v, valid_v, lo)
@@ -465,5 +482,4 @@ def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buf
 
 def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125, buffers=None):
     """``p2g`` for particles already in cell order (gathered through ``cell_order``)."""
-    p2g_ordered(pos, vel, start, np.arange(pos.shape[0], dtype=np.int32), dx, shape, lo, hi,
-                out, pmass, buffers)
+    p2g_ordered(pos, vel, start, None, dx, shape, lo, hi, out, pmass, buffers)
