@@ -3,7 +3,11 @@ the projection's gradient over the box against over the FLUID cells, and G2P + a
 without the position correction's displacement, with it on either path
 (sim.volume_path=start | rk2), the rk2 path's separate pass (``particles.advect``), and
 G2P + advection reading float32 copies of the grids or the particles out of cell order
-(every G2P row includes a copy of the particle arrays).
+(every G2P row includes a copy of the particle arrays); and (2026-12-17 night) the
+extrapolation after the projection (the fluid-face masks included) layer by layer, in one
+call, and with the displacement filled in the same pass, and P2G through the cell order
+against P2G of particles already in it. On an earlier checkout (PYTHONPATH=<its src>) the
+rows it lacks are skipped.
 Medians of repeated calls, every variant in each round; prints ms per call.
 
     .venv/bin/python scripts/issue12_kernels.py [--frames 15] [--rounds 3] [--repeats 10]
@@ -21,7 +25,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from neuroflip.pipeline.config import CONF_DIR, build_simulation
-from neuroflip.sim import particles, poisson
+from neuroflip.sim import boundary, particles, poisson, transfer
 
 
 def ms(fn, repeats):
@@ -92,6 +96,32 @@ def main():
                                  shape, np.empty((T, 2, 3)))
         return run
 
+    valid = [np.zeros_like(x) for x in sim.valid]
+
+    def extrapolate(fill, also=None):
+        def run():
+            for ax in range(3):
+                boundary.fluid_face_mask(valid[ax], ax, sim.flags, sim.lo, sim.hi)
+                if also is None:
+                    fill(u[ax], valid[ax], ax, sim.lo, sim.hi, sim.layers)
+                else:
+                    fill(u[ax], valid[ax], ax, sim.lo, sim.hi, sim.layers, also[ax])
+        return run
+
+    start, order = transfer.cell_order(sim._key, sim.lo, sim.hi)
+    pos_sorted, vel_sorted = pos0[order], vel0[order]
+    grids = (*[np.zeros_like(x) for x in sim.u], *[np.zeros_like(x) for x in sim.valid],
+             np.zeros_like(sim.density), np.zeros_like(sim.count))
+    splat = transfer.SplatBuffers()
+
+    def p2g_ordered():
+        transfer.p2g_ordered(pos0, vel0, start, order, sim.dx, sim.grid.shape, sim.lo, sim.hi,
+                             grids, buffers=splat)
+
+    def p2g_sorted():
+        transfer.p2g_sorted(pos_sorted, vel_sorted, start, sim.dx, sim.grid.shape, sim.lo,
+                            sim.hi, grids, buffers=splat)
+
     cases = {"gradient, every face of the box (3 axes)": grad_box,
              "gradient, the FLUID cells (3 axes)": grad_fluid,
              "G2P + advection": g2p(()),
@@ -99,9 +129,19 @@ def main():
              "  + displacement, volume_path=rk2": g2p((*disp, False)),
              "rk2's separate pass (particles.advect)": advect_pass,
              "G2P + advection, float32 face grids": g2p_with(u32, u_old32),
-             "G2P + advection, particles shuffled": g2p_with(u, u_old, perm)}
-    for fn in cases.values():  # compile
-        fn()
+             "G2P + advection, particles shuffled": g2p_with(u, u_old, perm),
+             "extrapolation, layer by layer (3 axes)": extrapolate(boundary.extrapolate),
+             "extrapolation, one call (3 axes)": extrapolate(boundary.extrapolate_fast),
+             "  + the displacement in its pass": extrapolate(boundary.extrapolate_fast,
+                                                             [x.copy() for x in disp]),
+             "P2G through the cell order": p2g_ordered,
+             "P2G, particles in cell order": p2g_sorted}
+    for k, fn in list(cases.items()):  # compile
+        try:
+            fn()
+        except TypeError as e:  # (run on an earlier checkout: a kernel it lacks)
+            print(f"{k}: not in this checkout ({e})")
+            del cases[k]
     print(f"R = 80 dam break after {a.frames} frames: {s.n} FLUID cells, box "
           f"{np.prod(s.index.shape)} cells, {pos0.shape[0]} particles, {T} threads")
     rows = {k: [] for k in cases}
