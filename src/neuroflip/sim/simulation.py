@@ -342,14 +342,13 @@ class Simulation:
         poisson.apply_pressure_gradient(system, result.p, *self.u, self.open_mask)
         self.p_prev = system.to_grid(result.p)
 
-    def _volume_displacement(self, system, extrapolate=True):
+    def _volume_displacement(self, system):
         """sim.volume_mode=position: the particles' displacement (m, on the faces) that
         takes the volume source out, from a second solve with the step's operator and the
         source alone (Kugelstadt et al. 2019's density projection, on this grid's ghost-fluid
         operator). It changes positions only: no velocity carries it to later steps, so an
         inexact pressure solve cannot integrate it. None where nothing is to correct.
-        ``extrapolate=False``: on the FLUID faces only (the fast path fills the rest in the
-        velocity's pass after the projection: the same FLUID faces are known in both)."""
+        On the FLUID faces only: ``_extrapolate_after_projection`` fills the rest."""
         src = system.position_source
         if src.shape[0] == 0 or not np.any(src):
             return None
@@ -365,9 +364,7 @@ class Simulation:
         x0 = q_sys.from_grid(self._q_prev) if self.params.volume_warm_start else None
         q = self._volume_solver.solve(q_sys, x0).p
         if self.params.volume_warm_start:  # (only the last scatter's cells are nonzero)
-            if self._q_cells is None:
-                self._q_prev.fill(0.0)
-            else:
+            if self._q_cells is not None:
                 poisson.scatter_to_grid(np.zeros(self._q_cells.shape[0]), self._q_cells,
                                         self._q_prev)
             poisson.scatter_to_grid(q, q_sys.cells, self._q_prev)
@@ -375,10 +372,22 @@ class Simulation:
         for a in range(3):  # (the box's faces: every reader lies inside it)
             self._disp[a][boundary.box_slices(self.lo, self.hi, a)] = 0.0
         poisson.apply_displacement_gradient(q_sys, q, *self._disp, self.open_mask)
-        if extrapolate:
-            self._extrapolate(True, self._disp, self._disp_valid)
-            self._enforce_boundaries(self._disp)
         return self._disp
+
+    def _extrapolate_after_projection(self, disp):
+        """The projected velocity, and the displacement ``disp`` where the step has one,
+        beyond the FLUID faces, then the solid faces. Both are known on the same faces
+        (the FLUID cells' faces, from the same flags): the fast path fills them in one
+        pass, the reference path in a call each."""
+        if self.fast:
+            self._extrapolate(after_projection=True, also=disp)
+        else:
+            self._extrapolate(after_projection=True)
+            if disp is not None:
+                self._extrapolate(True, disp, self._disp_valid)
+        self._enforce_boundaries()
+        if disp is not None:
+            self._enforce_boundaries(disp)
 
     def _displace(self, disp):
         """Move the particles through the displacement field (its RK2 path, as a step of
@@ -458,18 +467,11 @@ class Simulation:
         system.live = system.live_copy() if self.snapshot_live else None
         with self._timed("project"):
             self._project(system, result)
-            if not self.fast:
-                self._extrapolate(after_projection=True)
-                self._enforce_boundaries()
         with self._timed("volume"):  # (sim.volume_every=frame: the frame's last substep)
-            disp = (self._volume_displacement(system, extrapolate=not self.fast)
+            disp = (self._volume_displacement(system)
                     if self.params.volume_every == "step" or frame_end else None)
-        if self.fast:  # the displacement's faces beyond the liquid in the velocity's pass
-            with self._timed("project"):
-                self._extrapolate(after_projection=True, also=disp)
-                self._enforce_boundaries()
-                if disp is not None:
-                    self._enforce_boundaries(disp)
+        with self._timed("project"):
+            self._extrapolate_after_projection(disp)
         if self.fast:  # (the displacement in the same pass)
             with self._timed("g2p_advect"):
                 gone = self._g2p_advect(u_old, dt, disp)
