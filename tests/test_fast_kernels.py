@@ -8,7 +8,6 @@ from scipy.ndimage import gaussian_filter
 
 from neuroflip.pipeline.config import build_simulation, compose
 from neuroflip.sim import boundary, levelset, particles, transfer
-from neuroflip.sim.grid import AIR, FLUID, SOLID
 
 
 def _box(rng, shape):
@@ -253,50 +252,34 @@ def test_extrapolation_layers_beside_the_last_layers_marks_only():
                     np.testing.assert_array_equal(b_other, a_other)
 
 
-def test_extrapolation_from_the_fluid_faces_and_unfinished():
-    """``flags``: the FLUID cells' faces are marked in the pass that finds the rows'
-    ranges, as ``fluid_face_mask`` then ``extrapolate`` mark and fill them (stale marks
-    in ``valid`` beforehand, known faces just beyond the box); ``finish`` False: the same
-    velocities where the unreached faces were zero already, marks as layer numbers."""
+def test_extrapolation_unfinished_where_the_unreached_faces_are_zero():
+    """``finish`` False (before the projection, after P2G's reduction zeroed every face it
+    gave no weight): the reference's velocities, the same known faces (marked by layer
+    number), for scattered and blob-like known faces, known faces just beyond the box."""
     rng = np.random.default_rng(5)
     shape = (13, 11, 12)
-    g = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1)
-    flags = np.where(rng.random(shape) < 0.1, SOLID, AIR).astype(np.uint8)
-    blob = (np.linalg.norm(g - np.array([6.0, 3.0, 5.0]), axis=-1) < 3.2) | (g[..., 1] < 2)
-    flags[blob & (rng.random(shape) < 0.85)] = FLUID
     for axis in range(3):
         fshape = list(shape)
         fshape[axis] += 1
+        gf = np.stack(np.meshgrid(*[np.arange(n) for n in fshape], indexing="ij"), -1)
+        blob = np.linalg.norm(gf - np.array([6.0, 3.0, 5.0]), axis=-1) < 3.2
         for lo, hi in ((np.array([0, 0, 0]), np.array(shape)),
                        (np.array([2, 1, 3]), np.array([11, 8, 10]))):
-            box = boundary.box_slices(lo, hi, axis)
             inner = np.zeros(fshape, bool)
-            inner[box] = True
-            stale = (rng.random(fshape) < 0.3).astype(np.uint8) * 3  # last marks, in the box
-            beyond = ((rng.random(fshape) < 0.2) & ~inner).astype(np.uint8)  # known outside
-            vel, other = rng.standard_normal(fshape), rng.standard_normal(fshape)
-            for layers in (1, 3):
-                a_vel, a_other, a_valid = vel.copy(), other.copy(), np.where(inner, stale, beyond)
-                boundary.fluid_face_mask(a_valid, axis, flags, lo, hi)
-                b_valid0 = a_valid.copy()
-                boundary.extrapolate(a_vel, a_valid, axis, lo, hi, layers)
-                boundary.extrapolate(a_other, b_valid0, axis, lo, hi, layers)
-                b_vel, b_other, b_valid = vel.copy(), other.copy(), np.where(inner, stale, beyond)
-                boundary.extrapolate_fast(b_vel, b_valid, axis, lo, hi, layers, b_other,
-                                          flags=flags)
-                np.testing.assert_array_equal(b_vel, a_vel)
-                np.testing.assert_array_equal(b_other, a_other)
-                np.testing.assert_array_equal(b_valid, a_valid)
-                # unfinished: from known faces whose unreached neighbours are zero
-                known = np.where(inner, (rng.random(fshape) < 0.2), beyond).astype(np.uint8)
-                zeroed = np.where(inner & (known == 0), 0.0, vel)
-                c_vel, c_valid = zeroed.copy(), known.copy()
-                boundary.extrapolate_fast(c_vel, c_valid, axis, lo, hi, layers, finish=False)
-                d_vel, d_valid = zeroed.copy(), known.copy()
-                boundary.extrapolate(d_vel, d_valid, axis, lo, hi, layers)
-                np.testing.assert_array_equal(c_vel, d_vel)
-                np.testing.assert_array_equal(c_valid > 0, d_valid > 0)
-                assert c_valid.max() <= layers + 1
+            inner[boundary.box_slices(lo, hi, axis)] = True
+            for known in (rng.random(fshape) < 0.2, blob | (gf[..., 1] < 2),
+                          blob & (rng.random(fshape) < 0.7)):
+                valid = known.astype(np.uint8)
+                vel = np.where(inner & ~known, 0.0, rng.standard_normal(fshape))
+                for layers in (1, 3):
+                    a_vel, a_valid = vel.copy(), valid.copy()
+                    boundary.extrapolate(a_vel, a_valid, axis, lo, hi, layers)
+                    b_vel, b_valid = vel.copy(), valid.copy()
+                    boundary.extrapolate_fast(b_vel, b_valid, axis, lo, hi, layers,
+                                              finish=False)
+                    np.testing.assert_array_equal(b_vel, a_vel)
+                    np.testing.assert_array_equal(b_valid > 0, a_valid > 0)
+                    assert b_valid.max() <= layers + 1
 
 
 def test_box_difference_is_exact():

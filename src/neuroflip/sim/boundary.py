@@ -222,47 +222,7 @@ def _known(valid, vel, vel2, i, j, k, layer, s, s2, c):
 
 
 @njit(parallel=True, cache=True)
-def _fluid_rows(valid, axis, flags, i0, i1, j0, j1, k0, k1, flo, fhi):
-    """``fluid_face_mask`` over the box's faces and ``_known_rows`` of the result, in one
-    pass: each row's mask is written and its first and last known k noted as it goes (the
-    faces just beyond the box along k, and the border rows, are read as ``_known_rows``
-    reads them)."""
-    nx, ny, nz = valid.shape
-    n = flags.shape[axis]
-    ka, kb = max(k0 - 1, 0), min(k1 + 1, nz)
-    for a in prange(i1 - i0 + 2):
-        for b in range(j1 - j0 + 2):
-            i, j = i0 + a - 1, j0 + b - 1
-            lo_, hi_ = kb, ka - 1
-            if 0 <= i < nx and 0 <= j < ny:
-                if a == 0 or b == 0 or i == i1 or j == j1:  # a border row: read it
-                    for k in range(ka, kb):
-                        if valid[i, j, k] != 0:
-                            lo_ = k
-                            break
-                    for k in range(kb - 1, lo_ - 1, -1):
-                        if valid[i, j, k] != 0:
-                            hi_ = k
-                            break
-                else:
-                    if ka < k0 and valid[i, j, ka] != 0:
-                        lo_, hi_ = ka, ka
-                    for k in range(k0, k1):
-                        if _fluid_face(flags, axis, i, j, k, n):
-                            valid[i, j, k] = 1
-                            lo_ = min(lo_, k)
-                            hi_ = k
-                        else:
-                            valid[i, j, k] = 0
-                    if kb > k1 and valid[i, j, k1] != 0:
-                        lo_ = min(lo_, k1)
-                        hi_ = k1
-            flo[a, b], fhi[a, b] = lo_, hi_
-
-
-@njit(parallel=True, cache=True)
-def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, flags=None, axis=0,
-                        finish=True):
+def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, finish=True):
     """All layers of ``extrapolate`` in one call: a face filled in layer L is marked L + 1
     and read from layer L + 1 on, so no pass is needed to promote the marks (the same
     values as layer-by-layer: within a layer, only faces known before it are read).
@@ -272,9 +232,7 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, flags=
     four rows beside it (``_layer_range``), the deeper layers over thin strips only.
     ``vel2`` (None or a second field of vel's shape known on the same faces) is filled
     from the same neighbours in the same pass: what a second call would give it.
-    ``flags`` (after the projection): the known faces are the FLUID cells' faces of this
-    ``axis``, written into ``valid`` in the pass that finds each row's range
-    (``_fluid_rows``). ``finish`` False skips the last pass, which zeroes the faces no
+    ``finish`` False skips the last pass, which zeroes the faces no
     layer reached and turns the marks back into 1: for a caller whose unreached faces are
     zero already and who rewrites ``valid`` before reading it again."""
     nx, ny, nz = vel.shape
@@ -285,10 +243,7 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, flags=
     fhi = np.empty((ni + 2, nj + 2), np.int64)
     nlo = np.full((ni + 2, nj + 2), k1, np.int64)
     nhi = np.full((ni + 2, nj + 2), k0 - 1, np.int64)
-    if flags is None:
-        _known_rows(valid, i0, i1, j0, j1, k0, k1, flo, fhi)
-    else:
-        _fluid_rows(valid, axis, flags, i0, i1, j0, j1, k0, k1, flo, fhi)
+    _known_rows(valid, i0, i1, j0, j1, k0, k1, flo, fhi)
     for layer in range(1, layers + 1):
         for i in prange(i0, i1):
             for j in range(j0, j1):
@@ -336,19 +291,17 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, flags=
                     valid[i, j, k] = 1
 
 
-def extrapolate_fast(vel, valid, axis, lo, hi, layers, vel2=None, flags=None, finish=True):
+def extrapolate_fast(vel, valid, axis, lo, hi, layers, vel2=None, finish=True):
     """``extrapolate`` in one kernel call (the same values). ``vel2``: a second field
     known on the same faces (the position correction's displacement after the
-    projection), filled in the same pass as a second call would fill it. ``flags``:
-    first mark the faces of the FLUID cells as the known ones (``fluid_face_mask``, in
-    the same pass as the rows' ranges). ``finish`` False: leave the unreached faces as
-    they are (the caller knows them to be zero) and the marks in ``valid`` as layer
-    numbers (the caller rewrites it before it is read)."""
+    projection), filled in the same pass as a second call would fill it. ``finish``
+    False: leave the unreached faces as they are (the caller knows them to be zero) and
+    the marks in ``valid`` as layer numbers (the caller rewrites it before it is read)."""
     i1 = hi[0] + (1 if axis == 0 else 0)
     j1 = hi[1] + (1 if axis == 1 else 0)
     k1 = hi[2] + (1 if axis == 2 else 0)
-    _extrapolate_layers(vel, valid, lo[0], i1, lo[1], j1, lo[2], k1, int(layers), vel2, flags,
-                        int(axis), bool(finish))
+    _extrapolate_layers(vel, valid, lo[0], i1, lo[1], j1, lo[2], k1, int(layers), vel2,
+                        bool(finish))
 
 
 @njit(parallel=True, cache=True)

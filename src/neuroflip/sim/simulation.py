@@ -234,19 +234,17 @@ class Simulation:
         u = self.u if u is None else u
         valid = self.valid if valid is None else valid
         for a in range(3):
-            if self.fast:
-                # after the projection the known faces are the FLUID cells' (the mask is
-                # made in the pass that finds each row's range); before it, P2G's and the
-                # reduction left every unreached face at zero, and the marks need not be
-                # reset: the mask after the projection rewrites them before any read
-                boundary.extrapolate_fast(u[a], valid[a], a, self.lo, self.hi, self.layers,
-                                          None if also is None else also[a],
-                                          self.flags if after_projection else None,
-                                          finish=after_projection)
-                continue
             if after_projection:
                 boundary.fluid_face_mask(valid[a], a, self.flags, self.lo, self.hi)
-            boundary.extrapolate(u[a], valid[a], a, self.lo, self.hi, self.layers)
+            if self.fast:
+                # before the projection P2G's reduction left every unreached face at zero,
+                # and the marks need no reset (the mask after the projection rewrites them
+                # before any read): no last pass
+                boundary.extrapolate_fast(u[a], valid[a], a, self.lo, self.hi, self.layers,
+                                          None if also is None else also[a],
+                                          finish=after_projection)
+            else:
+                boundary.extrapolate(u[a], valid[a], a, self.lo, self.hi, self.layers)
 
     def _velocity_before_forces(self):
         """A copy of the face velocities before the forces (FLIP's u_old). The fast path

@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit, prange
 
 from neuroflip.sim.interp import base_frac, box_cell, cell_key, mac_bases, sample_velocity
+from neuroflip.sim.simd import add2, add4
 
 
 @njit(inline="always", cache=True)
@@ -307,47 +308,31 @@ def slab_chunks(start, bshape, parts):
 def _splat_flat(buf, b, di, dj, fx, fy, fz, value):
     """Trilinear splat of one sample into an interleaved (weight, weight * value) flat
     buffer at offset b (its corner), strides (di, dj, 2) in elements, unsigned (see
-    ``interp.sample_flat``)."""
-    one = np.uint64(1)
-    two = np.uint64(2)
-    three = np.uint64(3)
+    ``interp.sample_flat``): the two corners along k of each (i, j) pair are four
+    adjacent doubles, added as one vector (``simd.add4``; the same sums)."""
     gx = 1.0 - fx
     gy = 1.0 - fy
     gz = 1.0 - fz
-    w = gx * gy * gz
-    buf[b] += w
-    buf[b + one] += w * value
-    w = gx * gy * fz
-    buf[b + two] += w
-    buf[b + three] += w * value
-    w = gx * fy * gz
-    buf[b + dj] += w
-    buf[b + dj + one] += w * value
-    w = gx * fy * fz
-    buf[b + dj + two] += w
-    buf[b + dj + three] += w * value
+    w0 = gx * gy * gz
+    w1 = gx * gy * fz
+    add4(buf, b, w0, w0 * value, w1, w1 * value)
+    w0 = gx * fy * gz
+    w1 = gx * fy * fz
+    add4(buf, b + dj, w0, w0 * value, w1, w1 * value)
     b += di
-    w = fx * gy * gz
-    buf[b] += w
-    buf[b + one] += w * value
-    w = fx * gy * fz
-    buf[b + two] += w
-    buf[b + three] += w * value
-    w = fx * fy * gz
-    buf[b + dj] += w
-    buf[b + dj + one] += w * value
-    w = fx * fy * fz
-    buf[b + dj + two] += w
-    buf[b + dj + three] += w * value
+    w0 = fx * gy * gz
+    w1 = fx * gy * fz
+    add4(buf, b, w0, w0 * value, w1, w1 * value)
+    w0 = fx * fy * gz
+    w1 = fx * fy * fz
+    add4(buf, b + dj, w0, w0 * value, w1, w1 * value)
 
 
 @njit(inline="always", cache=True)
-def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw, dens, cnt,
-                    pmass):
+def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw, dens, pmass):
     """One particle's four splats (``_splat_ordered``); st: the buffers' element strides
-    (u0, u1, v0, v1, w0, w1, c0, c1)."""
+    (u0, u1, v0, v1, w0, w1, c0, c1). (The occupancy count is the sort's: ``_copy_cells``.)"""
     su0, su1, sv0, sv1, sw0, sw1, sc0, sc1 = st
-    one = np.uint64(1)
     two = np.uint64(2)
     i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(
         pos[p, 0], pos[p, 1], pos[p, 2], inv_dx, nx, ny, nz)
@@ -355,31 +340,22 @@ def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw,
     _splat_flat(bu, i * su0 + cj * su1 + two * ck, su0, su1, fx, cfy, cfz, vel[p, 0])
     _splat_flat(bv, ci * sv0 + j * sv1 + two * ck, sv0, sv1, cfx, fy, cfz, vel[p, 1])
     _splat_flat(bw, ci * sw0 + cj * sw1 + two * k, sw0, sw1, cfx, cfy, fz, vel[p, 2])
-    # the cell-centred volume fraction (the level set's source)
+    # the cell-centred volume fraction (the level set's source), k-pairs as vectors
     b = ci * sc0 + cj * sc1 + ck
     gx, gy, gz = 1.0 - cfx, 1.0 - cfy, 1.0 - cfz
-    dens[b] += gx * gy * gz * pmass
-    dens[b + one] += gx * gy * cfz * pmass
-    dens[b + sc1] += gx * cfy * gz * pmass
-    dens[b + sc1 + one] += gx * cfy * cfz * pmass
+    add2(dens, b, gx * gy * gz * pmass, gx * gy * cfz * pmass)
+    add2(dens, b + sc1, gx * cfy * gz * pmass, gx * cfy * cfz * pmass)
     b += sc0
-    dens[b] += cfx * gy * gz * pmass
-    dens[b + one] += cfx * gy * cfz * pmass
-    dens[b + sc1] += cfx * cfy * gz * pmass
-    dens[b + sc1 + one] += cfx * cfy * cfz * pmass
-    # the occupancy count: the particle's own cell
-    ii = np.uint64(min(max(int(pos[p, 0] * inv_dx), 0), nx - 1)) - o0
-    jj = np.uint64(min(max(int(pos[p, 1] * inv_dx), 0), ny - 1)) - o1
-    kk = np.uint64(min(max(int(pos[p, 2] * inv_dx), 0), nz - 1)) - o2
-    cnt[ii * sc0 + jj * sc1 + kk] += 1
+    add2(dens, b, cfx * gy * gz * pmass, cfx * gy * cfz * pmass)
+    add2(dens, b + sc1, cfx * cfy * gz * pmass, cfx * cfy * cfz * pmass)
 
 
 @njit(parallel=True, cache=True)
 def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu, bv, bw, dens,
-                   cnt, pmass, sorted_=False):
+                   pmass, sorted_=False):
     """Splat the particles in ``order`` (``sorted_``: in storage order, no index array
     read) chunk by chunk of x-slabs (``edges``), even chunks then odd ones; bu/bv/bw: flat
-    interleaved face buffers of the box, dens/cnt: flat box cells. Each particle's face
+    interleaved face buffers of the box, dens: flat box cells. Each particle's face
     and centre indices and fractions are found once (``interp.mac_bases``) for its four
     splats."""
     nx, ny, nz = shape[0], shape[1], shape[2]
@@ -399,11 +375,11 @@ def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu,
             if sorted_:
                 for p in range(q0, q1):
                     _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv,
-                                    bw, dens, cnt, pmass)
+                                    bw, dens, pmass)
             else:
                 for q in range(q0, q1):
                     _splat_particle(pos, vel, order[q], inv_dx, nx, ny, nz, o0, o1, o2, st,
-                                    bu, bv, bw, dens, cnt, pmass)
+                                    bu, bv, bw, dens, pmass)
 
 
 @njit(parallel=True, cache=True)
@@ -425,15 +401,17 @@ def _reduce_interleaved(buf, out, valid, lo):
 
 
 @njit(parallel=True, cache=True)
-def _copy_cells(dens, cnt, out_dens, out_cnt, lo):
+def _copy_cells(dens, start, out_dens, out_cnt, lo):
+    """The volume fractions out of the box buffer (zeroing it) and each cell's particle
+    count from the sort's starts (``cell_order``: a particle's cell is its count's)."""
     bx, by, bz = dens.shape
     for i in prange(bx):
         for j in range(by):
+            c = (i * by + j) * bz
             for k in range(bz):
                 out_dens[lo[0] + i, lo[1] + j, lo[2] + k] = dens[i, j, k]
-                out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = cnt[i, j, k]
+                out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = start[c + k + 1] - start[c + k]
                 dens[i, j, k] = 0.0
-                cnt[i, j, k] = 0
 
 
 _NO_ORDER = np.zeros(0, np.int32)  # (p2g_sorted: the order the splat does not read)
@@ -451,8 +429,7 @@ class SplatBuffers:
         if self.shape != (bx, by, bz):
             self.shape = (bx, by, bz)
             self.arrays = (np.zeros((bx + 1, by, bz, 2)), np.zeros((bx, by + 1, bz, 2)),
-                           np.zeros((bx, by, bz + 1, 2)), np.zeros((bx, by, bz)),
-                           np.zeros((bx, by, bz), np.int32))
+                           np.zeros((bx, by, bz + 1, 2)), np.zeros((bx, by, bz)))
         return self.arrays
 
 
@@ -461,23 +438,24 @@ def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buf
     cell order), one set of box buffers splatted slab-chunk by slab-chunk in two colours,
     each face's weight and weighted velocity side by side in memory. ``buffers``
     (a SplatBuffers) keeps them for the next call. ``order`` None: the particles are
-    already in cell order (``p2g_sorted``), read with no index array between."""
+    already in cell order (``p2g_sorted``), read with no index array between. ``start``
+    must be the order of these particles' own cells (``cell_keys`` of ``pos``): the cells'
+    counts are read from it, and the colouring's chunks are cut along it."""
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
     if np.any(hi <= lo):
         return
     bx, by, bz = (int(x) for x in hi - lo)
-    bu, bv, bw, dens, cnt = (buffers or SplatBuffers()).get(bx, by, bz)
+    bu, bv, bw, dens = (buffers or SplatBuffers()).get(bx, by, bz)
     edges = slab_chunks(start, hi - lo, 8 * numba.get_num_threads())
     _splat_ordered(pos, vel, _NO_ORDER if order is None else order, 1.0 / dx,
                    np.asarray(shape, np.int64), lo, hi - lo, start, edges, bu.reshape(-1),
-                   bv.reshape(-1), bw.reshape(-1), dens.reshape(-1), cnt.reshape(-1), pmass,
-                   order is None)
+                   bv.reshape(-1), bw.reshape(-1), dens.reshape(-1), pmass, order is None)
     u, v, w, valid_u, valid_v, valid_w, density, count = out
     _reduce_interleaved(bu, u, valid_u, lo)
     _reduce_interleaved(bv, v, valid_v, lo)
     _reduce_interleaved(bw, w, valid_w, lo)
-    _copy_cells(dens, cnt, density, count, lo)
+    _copy_cells(dens, start, density, count, lo)
 
 
 def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125, buffers=None):
