@@ -167,6 +167,8 @@ class Simulation:
     def _clear_outside(self, old_lo, old_hi):
         """Reset the grids over the old box minus the new one (the fast path's stages
         write every cell and face of the new box)."""
+        if (old_lo >= self.lo).all() and (old_hi <= self.hi).all():
+            return  # (the old box lies inside the new one: nothing left behind)
         for a in range(3):
             e = np.zeros(3, np.int64)
             e[a] = 1

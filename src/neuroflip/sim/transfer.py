@@ -286,22 +286,28 @@ def cell_order(key, lo, hi):
     return start, order
 
 
+@njit(cache=True)
+def _slab_edges(start, bx, plane, parts):
+    edges = np.empty(bx + 2, np.int64)
+    edges[0] = 0
+    m = 1
+    target = max(1, start[start.shape[0] - 1] // max(1, parts))
+    acc = 0
+    for i in range(bx):
+        if plane:
+            acc += start[(i + 1) * plane] - start[i * plane]
+        if acc >= target and i + 1 - edges[m - 1] >= 2 and bx - (i + 1) >= 2:
+            edges[m] = i + 1
+            m += 1
+            acc = 0
+    edges[m] = bx
+    return edges[:m + 1].copy()
+
+
 def slab_chunks(start, bshape, parts):
     """Cut the box's x-slabs into chunks of >= 2 slabs holding about n / parts particles
     each: (edges of the chunks in slabs, as an int64 array)."""
-    bx, plane = int(bshape[0]), int(bshape[1] * bshape[2])
-    per_slab = np.diff(start[::plane]) if plane else np.zeros(bx, np.int64)
-    n = int(start[-1])
-    target = max(1, n // max(1, parts))
-    edges = [0]
-    acc = 0
-    for i in range(bx):
-        acc += int(per_slab[i])
-        if acc >= target and i + 1 - edges[-1] >= 2 and bx - (i + 1) >= 2:
-            edges.append(i + 1)
-            acc = 0
-    edges.append(bx)
-    return np.asarray(edges, np.int64)
+    return _slab_edges(start, int(bshape[0]), int(bshape[1] * bshape[2]), int(parts))
 
 
 @njit(inline="always", cache=True)
