@@ -1,11 +1,12 @@
-"""Short vector adds for the particle kernels' scatters (numba intrinsics).
+"""Short-vector forms of the particle kernels' splats (numba intrinsics).
 
 P2G adds, per particle and face, a weight and a weighted velocity to each of eight box
 entries; the interleaved buffers hold them side by side (weight, weight * velocity) for
-two faces along k, so four adjacent doubles. LLVM does not fuse four scalar
-read-add-writes into one vector one (its cost model keeps them apart); ``add4`` and
-``add2`` do: one load, one add, one store of a vector. Each element's sum is the scalar
-one's (an IEEE add per lane), so the results are the same to the bit.
+two faces along k, so four adjacent doubles. LLVM does not fuse the scalar expressions
+and read-add-writes into vector ones (its cost model keeps them apart); these
+intrinsics do: each corner pair's weights are one vector product and its add one vector
+load, add and store. Every lane performs the scalar expression's operations in the
+scalar's order (IEEE products and sums), so the results are the same to the bit.
 """
 
 from llvmlite import ir
@@ -13,37 +14,79 @@ from numba import types
 from numba.core.extending import intrinsic
 
 
-def _vector_add(width):
-    def typer(typingctx, arr, idx, *values):
-        if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"
-                and arr.dtype == types.float64 and isinstance(idx, types.Integer)
-                and len(values) == width and all(v == types.float64 for v in values)):
-            return None
-        sig = types.void(arr, idx, *values)
+def _lanes(builder, values):
+    """A vector of the given LLVM doubles."""
+    vec = ir.Constant(ir.VectorType(ir.DoubleType(), len(values)), ir.Undefined)
+    for lane, value in enumerate(values):
+        vec = builder.insert_element(vec, value, ir.Constant(ir.IntType(32), lane))
+    return vec
 
-        def codegen(context, builder, signature, args):
-            ary = context.make_array(signature.args[0])(context, builder, args[0])
-            vty = ir.VectorType(ir.DoubleType(), width)
-            ptr = builder.bitcast(builder.gep(ary.data, [args[1]]), vty.as_pointer())
-            add = ir.Constant(vty, ir.Undefined)
-            for lane, value in enumerate(args[2:]):
-                add = builder.insert_element(add, value, ir.Constant(ir.IntType(32), lane))
-            builder.store(builder.fadd(builder.load(ptr, align=8), add), ptr, align=8)
-            return context.get_dummy_value()
 
-        return sig, codegen
+def _add_at(builder, data, offset, vec):
+    ptr = builder.bitcast(builder.gep(data, [offset]), vec.type.as_pointer())
+    builder.store(builder.fadd(builder.load(ptr, align=8), vec), ptr, align=8)
 
-    return typer
+
+def _is_flat_f64(arr):
+    return (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"
+            and arr.dtype == types.float64)
 
 
 @intrinsic
-def add4(typingctx, arr, idx, a, b, c, d):
-    """arr[idx:idx + 4] += (a, b, c, d), as one vector add (arr: flat C float64, no bounds
-    check: the caller's indices are in range)."""
-    return _vector_add(4)(typingctx, arr, idx, a, b, c, d)
+def splat_pairs(typingctx, buf, b, di, dj, fx, fy, fz, value):
+    """The trilinear splat of one sample into an interleaved (weight, weight * value) flat
+    buffer (P2G onto one face grid): corner (i, j, k) at offset b, strides (di, dj, 2),
+    x_0 = 1 - fx, x_1 = fx (and so on). The weights of the corners (a, b, c) are
+    ((x_a * y_b) * z_c) and those times value,
+    each rounded as the scalar expressions round; the k-pairs of each (i, j) corner are
+    computed and added as one vector of four: (x_a y_b) times (gz, gz, fz, fz), times
+    (1, value, 1, value)."""
+    if not (_is_flat_f64(buf) and all(isinstance(t, types.Integer) for t in (b, di, dj))
+            and all(t == types.float64 for t in (fx, fy, fz, value))):
+        return None
+    sig = types.void(buf, b, di, dj, fx, fy, fz, value)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        b, di, dj, fx, fy, fz, value = args[1:]
+        one = ir.Constant(ir.DoubleType(), 1.0)
+        gx, gy, gz = (builder.fsub(one, f) for f in (fx, fy, fz))
+        zz = _lanes(builder, (gz, gz, fz, fz))
+        vv = _lanes(builder, (one, value, one, value))
+        for xa, yb, offset in ((gx, gy, b), (gx, fy, builder.add(b, dj)),
+                               (fx, gy, builder.add(b, di)),
+                               (fx, fy, builder.add(builder.add(b, di), dj))):
+            s = builder.fmul(xa, yb)
+            w = builder.fmul(builder.fmul(_lanes(builder, (s, s, s, s)), zz), vv)
+            _add_at(builder, ary.data, offset, w)
+        return context.get_dummy_value()
+
+    return sig, codegen
 
 
 @intrinsic
-def add2(typingctx, arr, idx, a, b):
-    """arr[idx:idx + 2] += (a, b), as one vector add."""
-    return _vector_add(2)(typingctx, arr, idx, a, b)
+def splat_cells(typingctx, buf, b, di, dj, fx, fy, fz, scale):
+    """The trilinear splat of ``scale`` into a flat cell buffer: corner (i, j, k) at
+    offset b, strides (di, dj, 1); weight ((x_a * y_b) * z_c) * scale rounded as the
+    scalar expression, the k-pairs as one vector of two."""
+    if not (_is_flat_f64(buf) and all(isinstance(t, types.Integer) for t in (b, di, dj))
+            and all(t == types.float64 for t in (fx, fy, fz, scale))):
+        return None
+    sig = types.void(buf, b, di, dj, fx, fy, fz, scale)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        b, di, dj, fx, fy, fz, scale = args[1:]
+        one = ir.Constant(ir.DoubleType(), 1.0)
+        gx, gy, gz = (builder.fsub(one, f) for f in (fx, fy, fz))
+        zz = _lanes(builder, (gz, fz))
+        mm = _lanes(builder, (scale, scale))
+        for xa, yb, offset in ((gx, gy, b), (gx, fy, builder.add(b, dj)),
+                               (fx, gy, builder.add(b, di)),
+                               (fx, fy, builder.add(builder.add(b, di), dj))):
+            s = builder.fmul(xa, yb)
+            w = builder.fmul(builder.fmul(_lanes(builder, (s, s)), zz), mm)
+            _add_at(builder, ary.data, offset, w)
+        return context.get_dummy_value()
+
+    return sig, codegen

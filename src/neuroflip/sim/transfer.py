@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit, prange
 
 from neuroflip.sim.interp import base_frac, box_cell, cell_key, mac_bases, sample_velocity
-from neuroflip.sim.simd import add2, add4
+from neuroflip.sim.simd import splat_cells, splat_pairs
 
 
 @njit(inline="always", cache=True)
@@ -311,30 +311,6 @@ def slab_chunks(start, bshape, parts):
 
 
 @njit(inline="always", cache=True)
-def _splat_flat(buf, b, di, dj, fx, fy, fz, value):
-    """Trilinear splat of one sample into an interleaved (weight, weight * value) flat
-    buffer at offset b (its corner), strides (di, dj, 2) in elements, unsigned (see
-    ``interp.sample_flat``): the two corners along k of each (i, j) pair are four
-    adjacent doubles, added as one vector (``simd.add4``; the same sums)."""
-    gx = 1.0 - fx
-    gy = 1.0 - fy
-    gz = 1.0 - fz
-    w0 = gx * gy * gz
-    w1 = gx * gy * fz
-    add4(buf, b, w0, w0 * value, w1, w1 * value)
-    w0 = gx * fy * gz
-    w1 = gx * fy * fz
-    add4(buf, b + dj, w0, w0 * value, w1, w1 * value)
-    b += di
-    w0 = fx * gy * gz
-    w1 = fx * gy * fz
-    add4(buf, b, w0, w0 * value, w1, w1 * value)
-    w0 = fx * fy * gz
-    w1 = fx * fy * fz
-    add4(buf, b + dj, w0, w0 * value, w1, w1 * value)
-
-
-@njit(inline="always", cache=True)
 def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw, dens, pmass):
     """One particle's four splats (``_splat_ordered``); st: the buffers' element strides
     (u0, u1, v0, v1, w0, w1, c0, c1). (The occupancy count is the sort's: ``_copy_cells``.)"""
@@ -343,17 +319,11 @@ def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw,
     i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(
         pos[p, 0], pos[p, 1], pos[p, 2], inv_dx, nx, ny, nz)
     i, j, k, ci, cj, ck = i - o0, j - o1, k - o2, ci - o0, cj - o1, ck - o2
-    _splat_flat(bu, i * su0 + cj * su1 + two * ck, su0, su1, fx, cfy, cfz, vel[p, 0])
-    _splat_flat(bv, ci * sv0 + j * sv1 + two * ck, sv0, sv1, cfx, fy, cfz, vel[p, 1])
-    _splat_flat(bw, ci * sw0 + cj * sw1 + two * k, sw0, sw1, cfx, cfy, fz, vel[p, 2])
-    # the cell-centred volume fraction (the level set's source), k-pairs as vectors
-    b = ci * sc0 + cj * sc1 + ck
-    gx, gy, gz = 1.0 - cfx, 1.0 - cfy, 1.0 - cfz
-    add2(dens, b, gx * gy * gz * pmass, gx * gy * cfz * pmass)
-    add2(dens, b + sc1, gx * cfy * gz * pmass, gx * cfy * cfz * pmass)
-    b += sc0
-    add2(dens, b, cfx * gy * gz * pmass, cfx * gy * cfz * pmass)
-    add2(dens, b + sc1, cfx * cfy * gz * pmass, cfx * cfy * cfz * pmass)
+    splat_pairs(bu, i * su0 + cj * su1 + two * ck, su0, su1, fx, cfy, cfz, vel[p, 0])
+    splat_pairs(bv, ci * sv0 + j * sv1 + two * ck, sv0, sv1, cfx, fy, cfz, vel[p, 1])
+    splat_pairs(bw, ci * sw0 + cj * sw1 + two * k, sw0, sw1, cfx, cfy, fz, vel[p, 2])
+    # the cell-centred volume fraction (the level set's source)
+    splat_cells(dens, ci * sc0 + cj * sc1 + ck, sc0, sc1, cfx, cfy, cfz, pmass)
 
 
 @njit(parallel=True, cache=True)
