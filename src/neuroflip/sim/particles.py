@@ -1,5 +1,7 @@
 """Particles: seeding, RK2 advection, push-out of solids, removal past open sides."""
 
+import math
+
 import numba
 import numpy as np
 from numba import njit, prange
@@ -272,10 +274,11 @@ def _bounds(pos, T):
 def active_box(pos, shape, dx, margin, bounds=None):
     """Cell index box [lo, hi) holding every particle plus ``margin`` cells, clipped to the
     grid; ``bounds`` (2, 3), the particles' (min, max), if already known."""
-    n = np.array(shape)
     if pos.shape[0] == 0:
         return np.zeros(3, np.int64), np.zeros(3, np.int64)
     b = _bounds(pos, numba.get_num_threads()) if bounds is None else bounds
-    lo = np.floor(b[0] / dx).astype(np.int64) - margin
-    hi = np.floor(b[1] / dx).astype(np.int64) + 1 + margin
-    return np.clip(lo, 0, n), np.clip(hi, 0, n)
+    # (three numbers a side: Python's floats, not numpy's per-call overhead)
+    lo = [min(max(math.floor(x / dx) - margin, 0), int(m)) for x, m in zip(b[0].tolist(), shape)]
+    hi = [min(max(math.floor(x / dx) + 1 + margin, 0), int(m))
+          for x, m in zip(b[1].tolist(), shape)]
+    return np.array(lo, np.int64), np.array(hi, np.int64)
