@@ -465,3 +465,42 @@ def test_flat_advection_is_the_3d_samplers_to_the_bit():
     particles.advect(got, *u, dx, dt, np.array(shape) * dx, np.zeros(6, np.uint8), gone)
     assert inside.mean() > 0.9
     np.testing.assert_array_equal(got[inside], want[inside])
+
+
+def test_vector_splats_are_the_scalar_expressions_to_the_bit():
+    """``simd.splat_pairs`` / ``splat_cells`` add, at each corner, what the scalar
+    expressions ((x_a * y_b) * z_c) [* value] give, bit for bit, onto what was there."""
+    from numba import njit
+
+    from neuroflip.sim.simd import splat_cells, splat_pairs
+
+    @njit
+    def pairs(buf, b, di, dj, fx, fy, fz, v):
+        splat_pairs(buf, b, di, dj, fx, fy, fz, v)
+
+    @njit
+    def cells(buf, b, di, dj, fx, fy, fz, m):
+        splat_cells(buf, b, di, dj, fx, fy, fz, m)
+
+    rng = np.random.default_rng(23)
+    for _ in range(50):
+        fx, fy, fz = rng.random(3)
+        v, m = rng.standard_normal(), rng.random()
+        base = rng.standard_normal(64)
+        gx, gy, gz = 1.0 - fx, 1.0 - fy, 1.0 - fz
+        want = base.copy()
+        for xa, yb, off in ((gx, gy, 3), (gx, fy, 3 + 8), (fx, gy, 3 + 20), (fx, fy, 3 + 28)):
+            for dk, zc in ((0, gz), (2, fz)):
+                w = xa * yb * zc
+                want[off + dk] += w
+                want[off + dk + 1] += w * v
+        got = base.copy()
+        pairs(got, np.uint64(3), np.uint64(20), np.uint64(8), fx, fy, fz, v)
+        assert got.tobytes() == want.tobytes()
+        want = base.copy()
+        for xa, yb, off in ((gx, gy, 5), (gx, fy, 5 + 7), (fx, gy, 5 + 30), (fx, fy, 5 + 37)):
+            want[off] += xa * yb * gz * m
+            want[off + 1] += xa * yb * fz * m
+        got = base.copy()
+        cells(got, np.uint64(5), np.uint64(30), np.uint64(7), fx, fy, fz, m)
+        assert got.tobytes() == want.tobytes()
