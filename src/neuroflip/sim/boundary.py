@@ -71,23 +71,6 @@ def enforce_solid_faces(vel, axis, flags, lo, hi, open_mask, has_obstacles, soli
             vel[lo[0]:i1, lo[1]:j1, idx] = solid_velocity
 
 
-@njit(inline="always", cache=True)
-def _fluid_face(flags, axis, i, j, k, n):
-    """Whether face (axis, i, j, k) has a FLUID cell on either side (``fluid_face_mask``)."""
-    idx = i if axis == 0 else (j if axis == 1 else k)
-    f = False
-    if idx > 0:
-        if axis == 0:
-            f = flags[i - 1, j, k] == FLUID
-        elif axis == 1:
-            f = flags[i, j - 1, k] == FLUID
-        else:
-            f = flags[i, j, k - 1] == FLUID
-    if idx < n and not f:
-        f = flags[i, j, k] == FLUID
-    return f
-
-
 @njit(parallel=True, cache=True)
 def fluid_face_mask(valid, axis, flags, lo, hi):
     """Faces with a FLUID cell on either side (the faces projection made divergence-free)."""
@@ -98,7 +81,18 @@ def fluid_face_mask(valid, axis, flags, lo, hi):
     for i in prange(lo[0], i1):
         for j in range(lo[1], j1):
             for k in range(lo[2], k1):
-                valid[i, j, k] = 1 if _fluid_face(flags, axis, i, j, k, n) else 0
+                idx = i if axis == 0 else (j if axis == 1 else k)
+                f = False
+                if idx > 0:
+                    if axis == 0:
+                        f = flags[i - 1, j, k] == FLUID
+                    elif axis == 1:
+                        f = flags[i, j - 1, k] == FLUID
+                    else:
+                        f = flags[i, j, k - 1] == FLUID
+                if idx < n and not f:
+                    f = flags[i, j, k] == FLUID
+                valid[i, j, k] = 1 if f else 0
 
 
 @njit(parallel=True, cache=True)
@@ -232,9 +226,9 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, finish
     four rows beside it (``_layer_range``), the deeper layers over thin strips only.
     ``vel2`` (None or a second field of vel's shape known on the same faces) is filled
     from the same neighbours in the same pass: what a second call would give it.
-    ``finish`` False skips the last pass, which zeroes the faces no
-    layer reached and turns the marks back into 1: for a caller whose unreached faces are
-    zero already and who rewrites ``valid`` before reading it again."""
+    ``finish`` False skips the last pass, which zeroes the faces no layer reached and
+    turns the marks back into 1: for a caller whose unreached faces are zero already and
+    who rewrites ``valid`` before reading it again."""
     nx, ny, nz = vel.shape
     ni, nj = i1 - i0, j1 - j0
     # each row's range of the last layer's marks, and of this layer's (one-row border:

@@ -288,6 +288,7 @@ def cell_order(key, lo, hi):
 
 @njit(cache=True)
 def _slab_edges(start, bx, plane, parts):
+    """``slab_chunks``' loop (the particles of x-slab i: start[(i + 1) plane] - start[i plane])."""
     edges = np.empty(bx + 2, np.int64)
     edges[0] = 0
     m = 1
