@@ -23,8 +23,10 @@ def _net(dim, width, layers, activation="relu", seed=0):
 
 
 @pytest.mark.parametrize("dim,width,layers", [(21, 27, 4), (21, 27, 2), (21, 27, 1),
-                                              (9, 16, 3)])
+                                              (9, 16, 3), (21, 28, 2), (7, 11, 2)])
 def test_numba_forward_is_torchs_to_float32_round_off(dim, width, layers):
+    """Hidden widths that take the dense intrinsic three rows at a time (27), two (16, 28)
+    and one (11)."""
     net = _net(dim, width, layers)
     torch_fwd = FoldedMLP(net)
     numba_fwd = FoldedMLP(net, engine="numba")

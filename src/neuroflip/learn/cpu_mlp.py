@@ -4,13 +4,16 @@ torch's fp32 path runs each linear layer as an MKL GEMM and each ReLU as another
 on the shipped network's 27-wide layers those passes over the (cells, 27) activations,
 not the FLOPs, bound it (17-26% of the GEMM rate on this 2-core machine). Here each
 thread takes blocks of BLOCK cells and runs every layer on the block with its
-activations transposed, (width, BLOCK), in a few kB that stay in L1: a layer's output
-for BLOCK cells is one vector loop (AVX2: 8 cells a lane) whose dot product over the
-layer's inputs is unrolled at compile time (the widths are literal arguments, so a
-kernel is compiled, and cached, per network shape), the bias and the ReLU applied in
-registers. The same weights and order of the sums as a plain loop; fastmath lets LLVM
-fuse the multiply-adds, so it agrees with torch's to float32 round-off (not bit for
-bit: MKL orders its sums its own way).
+activations transposed, (width, BLOCK), in a few kB that stay in L1: a hidden layer's
+outputs are computed three at a time for the BLOCK cells, as vectors of 8 cells (AVX2),
+twelve independent multiply-add chains over the layer's inputs (``sim.simd``'s
+intrinsic: LLVM's vectoriser made one or two chains of the loop over one output, bound
+by the multiply-add's latency; 1.03-1.11 -> 0.65-0.68 ms for 19.2 k cells of the
+shipped network, the same numbers), the bias and the ReLU applied in registers. The
+widths are literal arguments, so a kernel is compiled, and cached, per network shape.
+The same weights and order of the sums as a plain loop, one fused multiply-add a term,
+so it agrees with torch's to float32 round-off (not bit for bit: MKL orders its sums its
+own way).
 
 It takes the networks this project trains (``PressureMLP``: equal hidden widths, ReLU
 between them, one linear output); ``supports`` says whether a folded network is one.
@@ -23,20 +26,32 @@ import numpy as np
 import torch
 from numba import literally, njit, prange, types
 
+from neuroflip.sim.simd import dense_relu_rows
+
 BLOCK = 32  # cells a block: 4 AVX2 vectors a row (16 and 64 measured slower here)
+
+
+# a dense layer's outputs three (two, one) at a time, each as BLOCK // 8 vectors of eight
+# cells: 12 independent multiply-add chains for three rows (sim/simd.py)
+_DENSE3 = dense_relu_rows(3, BLOCK)
+_DENSE2 = dense_relu_rows(2, BLOCK)
+_DENSE1 = dense_relu_rows(1, BLOCK)
 
 
 @njit(inline="always", fastmath=True, cache=True)
 def _dense_relu(W, bias, A, H, ni, nh):
     """H[:, b] = relu(W @ A[:, b] + bias) for the BLOCK cells of a block (flat,
-    feature-major (ni, BLOCK) -> (nh, BLOCK))."""
-    for o in range(nh):
-        bo = bias[o]
-        for b in range(BLOCK):
-            s = bo
-            for i in range(ni):
-                s += W[o, i] * A[i * BLOCK + b]
-            H[o * BLOCK + b] = s if s > 0.0 else 0.0
+    feature-major (ni, BLOCK) -> (nh, BLOCK)): the outputs in groups of three where nh
+    allows (27: nine groups), else two, else one."""
+    if nh % 3 == 0:
+        for o in range(0, nh, 3):
+            _DENSE3(W, bias, A, H, o, ni)
+    elif nh % 2 == 0:
+        for o in range(0, nh, 2):
+            _DENSE2(W, bias, A, H, o, ni)
+    else:
+        for o in range(nh):
+            _DENSE1(W, bias, A, H, o, ni)
 
 
 @njit(parallel=True, fastmath=True, cache=True)

@@ -1,4 +1,5 @@
-"""Short-vector forms of the particle kernels' splats (numba intrinsics).
+"""Short-vector forms of the particle kernels' splats and of the pressure MLP's dense
+layers (numba intrinsics).
 
 P2G adds, per particle and face, a weight and a weighted velocity to each of eight box
 entries; the interleaved buffers hold them side by side (weight, weight * velocity) for
@@ -79,3 +80,103 @@ def splat_cells(typingctx, buf, b, di, dj, fx, fy, fz, scale):
     scalar expression, the k-pairs as one vector of two."""
     return _corner_splat(buf, b, di, dj, fx, fy, fz, scale, lambda builder, gz, fz, m, one: (
         _lanes(builder, (gz, fz)), _lanes(builder, (m, m))))
+
+
+# ---------------------------------------------------------------- the MLP's dense layers
+
+
+def _is_f32_c(arr, ndim):
+    return (isinstance(arr, types.Array) and arr.ndim == ndim and arr.layout == "C"
+            and arr.dtype == types.float32)
+
+
+def dense_relu_rows(rows, block, lanes=8):
+    """An intrinsic ``f(W, bias, A, H, o, ni)``: ``rows`` outputs o .. o + rows - 1 of a
+    dense layer with ReLU for ``block`` cells held feature-major (A: flat (ni, block), H:
+    flat (nh, block), W: (nh, ni), all float32), each output's ``block // lanes`` vectors
+    of ``lanes`` cells accumulated over the ni inputs as bias + W[o, 0] A[0] + W[o, 1] A[1]
+    + ..., one fused multiply-add each (the plain loop's order, as LLVM compiles it with
+    fastmath: the same numbers). The rows x vectors accumulators are independent chains
+    (12 for rows 3, block 32: enough to hide the multiply-add's latency), which LLVM's
+    vectoriser does not make from the loop over one output."""
+    if block % lanes:
+        raise ValueError(f"block {block} is not a multiple of {lanes} lanes")
+    nv = block // lanes
+
+    @intrinsic
+    def dense(typingctx, W, bias, A, H, o, ni):
+        if not (_is_f32_c(W, 2) and _is_f32_c(bias, 1) and _is_f32_c(A, 1)
+                and _is_f32_c(H, 1) and isinstance(o, types.Integer)
+                and isinstance(ni, types.Integer)):
+            return None
+        sig = types.void(W, bias, A, H, o, ni)
+
+        def codegen(context, builder, signature, args):
+            f32, i64, i32 = ir.FloatType(), ir.IntType(64), ir.IntType(32)
+            vt = ir.VectorType(f32, lanes)
+            Wd, bd, Ad, Hd = (context.make_array(t)(context, builder, a).data
+                              for t, a in zip(signature.args[:4], args[:4]))
+            o, ni = (context.cast(builder, a, t, types.int64)
+                     for a, t in zip(args[4:], signature.args[4:]))
+            name = f"llvm.fma.v{lanes}f32"
+            fma = builder.module.globals.get(name) or ir.Function(
+                builder.module, ir.FunctionType(vt, [vt, vt, vt]), name)
+            spread = ir.Constant(ir.VectorType(i32, lanes), [0] * lanes)
+
+            def splat(x):
+                v = builder.insert_element(ir.Constant(vt, ir.Undefined), x, ir.Constant(i32, 0))
+                return builder.shuffle_vector(v, ir.Constant(vt, ir.Undefined), spread)
+
+            def c(x):
+                return ir.Constant(i64, x)
+
+            rows_o = [builder.add(o, c(r)) for r in range(rows)]
+            init = [splat(builder.load(builder.gep(bd, [ro]))) for ro in rows_o]
+            pre = builder.block
+            loop = builder.append_basic_block("dense.loop")
+            done = builder.append_basic_block("dense.done")
+            builder.cbranch(builder.icmp_signed(">", ni, c(0)), loop, done)
+            builder.position_at_end(loop)
+            i = builder.phi(i64)
+            i.add_incoming(c(0), pre)
+            acc = [[builder.phi(vt) for _ in range(nv)] for _ in range(rows)]
+            for r in range(rows):
+                for v in range(nv):
+                    acc[r][v].add_incoming(init[r], pre)
+            base = builder.mul(i, c(block))
+            a = [builder.load(builder.bitcast(builder.gep(Ad, [builder.add(base, c(v * lanes))]),
+                                              vt.as_pointer()), align=4) for v in range(nv)]
+            new = []
+            for r in range(rows):
+                w = splat(builder.load(builder.gep(Wd, [builder.add(builder.mul(rows_o[r], ni),
+                                                                     i)])))
+                new.append([builder.call(fma, [w, a[v], acc[r][v]]) for v in range(nv)])
+            step = builder.add(i, c(1))
+            end = builder.block
+            i.add_incoming(step, end)
+            for r in range(rows):
+                for v in range(nv):
+                    acc[r][v].add_incoming(new[r][v], end)
+            builder.cbranch(builder.icmp_signed("<", step, ni), loop, done)
+            builder.position_at_end(done)
+            out = []
+            for r in range(rows):  # (the phis first: LLVM wants them at the block's top)
+                for v in range(nv):
+                    s = builder.phi(vt)
+                    s.add_incoming(init[r], pre)
+                    s.add_incoming(new[r][v], end)
+                    out.append(s)
+            zero = ir.Constant(vt, [0.0] * lanes)
+            for r in range(rows):
+                for v in range(nv):
+                    s = out[r * nv + v]
+                    # s if s > 0 else 0 (NaN gives 0, as the scalar loop's comparison)
+                    s = builder.select(builder.fcmp_ordered(">", s, zero), s, zero)
+                    at = builder.add(builder.mul(rows_o[r], c(block)), c(v * lanes))
+                    builder.store(s, builder.bitcast(builder.gep(Hd, [at]), vt.as_pointer()),
+                                  align=4)
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return dense
