@@ -1,7 +1,7 @@
 """Issue 12's kernel figures (2026-12-17 evening), on one state of the R = 80 dam break:
 the projection's gradient over the box against over the FLUID cells, and G2P + advection
-without the position correction's displacement, with it on either path
-(sim.volume_path=start | rk2), the rk2 path's separate pass (``particles.advect``), and
+without the position correction's displacement, with it on each path
+(sim.volume_path=start | rk2 | mid), the rk2 path's separate pass (``particles.advect``), and
 G2P + advection reading float32 copies of the grids or the particles out of cell order
 (every G2P row includes a copy of the particle arrays); and (2026-12-17 night) the
 extrapolation after the projection (the fluid-face masks included) layer by layer, in one
@@ -77,6 +77,20 @@ def main():
                                  shape, np.empty((T, 2, 3)), *extra)
         return run
 
+    # the kernel's path argument: an int (particles.PATHS) since 2026-12-18 afternoon, a
+    # bool from_start before (and no mid path: its row is skipped)
+    paths = getattr(particles, "PATHS", {"start": True, "rk2": False})
+    mid_sum = [x.copy() for x in disp]
+    run_mid = g2p((*mid_sum, paths.get("mid", -1)))
+
+    def mid_path():  # (the sum u + d / dt over the box, as the step forms it, then the pass)
+        if "mid" not in paths:
+            raise TypeError("no volume_path=mid on this checkout")
+        for a in range(3):
+            mid_sum[a][...] = disp[a]
+            boundary.velocity_plus_displacement(mid_sum[a], u[a], 0.004, a, sim.lo, sim.hi)
+        run_mid()
+
     def advect_pass():
         pos = pos0.copy()
         particles.advect(pos, *disp, sim.dx, 1.0, sim.extent, sim.open_mask,
@@ -125,8 +139,9 @@ def main():
     cases = {"gradient, every face of the box (3 axes)": grad_box,
              "gradient, the FLUID cells (3 axes)": grad_fluid,
              "G2P + advection": g2p(()),
-             "  + displacement, volume_path=start": g2p((*disp, True)),
-             "  + displacement, volume_path=rk2": g2p((*disp, False)),
+             "  + displacement, volume_path=start": g2p((*disp, paths["start"])),
+             "  + displacement, volume_path=rk2": g2p((*disp, paths["rk2"])),
+             "  + displacement, volume_path=mid, + sum": mid_path,
              "rk2's separate pass (particles.advect)": advect_pass,
              "G2P + advection, float32 face grids": g2p_with(u32, u_old32),
              "G2P + advection, particles shuffled": g2p_with(u, u_old, perm),

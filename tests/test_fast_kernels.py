@@ -123,7 +123,8 @@ def test_fused_g2p_advect_equals_g2p_then_advect():
 def test_g2p_advect_takes_the_displacement_in_its_pass():
     """With the position correction's displacement, the fused pass gives G2P + advection
     and then the displacement's move, bit for bit, on either path (sim.volume_path: its
-    value where the particle stood, or ``advect`` through it with dt = 1), and the cells
+    value where the particle stood, ``advect`` through it with dt = 1, or through the
+    velocity plus it over dt at the midpoint), and the cells
     and bounds of the final positions."""
     rng = np.random.default_rng(6)
     shape, dx, dt = (10, 8, 6), 0.1, 0.02
@@ -137,7 +138,7 @@ def test_g2p_advect_takes_the_displacement_in_its_pass():
     T = numba.get_num_threads()
     n = len(pos)
     runs = []
-    for d in ((), (*disp, False), (*disp, True)):
+    for d in ((), (*disp, particles.PATHS["rk2"]), (*disp, particles.PATHS["start"])):
         p, v = pos.copy(), vel.copy()
         gone, key, bounds = np.zeros(n, np.bool_), np.empty(n, np.int64), np.empty((T, 2, 3))
         particles.g2p_advect(p, v, *u, *u_old, dx, dt, 0.95, extent, open_mask, gone, key,
@@ -169,6 +170,24 @@ def test_g2p_advect_takes_the_displacement_in_its_pass():
     transfer.cell_keys(p2, dx, np.array(shape, np.int64), cells)
     np.testing.assert_array_equal(key2, cells)
     np.testing.assert_array_equal(bounds2[:, 1].max(0), p2.max(0))
+    # sim.volume_path=mid: u + d / dt read by the velocity's RK2 midpoint sample, which is
+    # ``advect`` with that sum as its midpoint's grids (its first sample, G2P's weights
+    # against nested lerps: round-off apart)
+    mid = [a + d / dt for a, d in zip(u, disp)]
+    p4, v4 = pos.copy(), vel.copy()
+    gone4, key4, bounds4 = np.zeros(n, np.bool_), np.empty(n, np.int64), np.empty((T, 2, 3))
+    particles.g2p_advect(p4, v4, *u, *u_old, dx, dt, 0.95, extent, open_mask, gone4, key4,
+                         np.array(shape, np.int64), bounds4, *mid, particles.PATHS["mid"])
+    np.testing.assert_array_equal(v4, v1)
+    want4, gone_m = pos.copy(), np.zeros(n, np.bool_)
+    particles.advect(want4, *u, dx, dt, extent, open_mask, gone_m, *mid)
+    np.testing.assert_allclose(p4, want4, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(gone4, gone_m)
+    assert not np.allclose(p4, p1, rtol=0, atol=1e-6) and not np.allclose(p4, p3, rtol=0,
+                                                                          atol=1e-6)
+    transfer.cell_keys(p4, dx, np.array(shape, np.int64), cells)
+    np.testing.assert_array_equal(key4, cells)
+    np.testing.assert_array_equal(bounds4[:, 1].max(0), p4.max(0))
 
 
 @pytest.mark.parametrize("scene", ["dam_obstacles", "flood_city"])
@@ -504,3 +523,19 @@ def test_vector_splats_are_the_scalar_expressions_to_the_bit():
         got = base.copy()
         cells(got, np.uint64(5), np.uint64(30), np.uint64(7), fx, fy, fz, m)
         assert got.tobytes() == want.tobytes()
+
+
+def test_velocity_plus_displacement_over_the_box():
+    """sim.volume_path=mid's grids: u + d / dt on the box's faces of each axis (numpy's
+    value, bit for bit), d untouched beyond them."""
+    rng = np.random.default_rng(21)
+    shape, lo, hi, dt = (9, 7, 8), np.array([1, 2, 0], np.int64), np.array([7, 5, 8]), 0.013
+    for axis in range(3):
+        fs = list(shape)
+        fs[axis] += 1
+        u, d = rng.standard_normal(fs), rng.standard_normal(fs)
+        want = d.copy()
+        sl = boundary.box_slices(lo, hi, axis)
+        want[sl] = u[sl] + d[sl] / dt
+        boundary.velocity_plus_displacement(d, u, dt, axis, lo, hi)
+        np.testing.assert_array_equal(d, want)

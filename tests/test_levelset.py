@@ -82,3 +82,23 @@ def test_a_sheet_thinner_than_half_a_cell_keeps_its_volume():
     a = levelset.liquid_level_set(g, lo, np.array(g.shape), 5.0, "splat", thin=False)
     b = levelset.liquid_level_set(g, lo, np.array(g.shape), 5.0, "splat", thin=True)
     np.testing.assert_array_equal(a, b)
+
+
+def test_city_block_and_sweep_counts_are_scipys_and_numpys():
+    """The band-limited sweep's helpers: the city-block distance to the seeds is scipy's
+    taxicab chamfer transform, and the cells to sweep per k-plane numpy's count."""
+    from scipy import ndimage
+
+    from neuroflip.sim.levelset import _city_block, _to_sweep_per_k
+
+    rng = np.random.default_rng(3)
+    for shape in ((9, 7, 11), (1, 5, 4), (12, 1, 1)):
+        seeds = rng.random(shape) < 0.04
+        seeds.flat[0] = True
+        far = np.where(seeds, 0, sum(shape) + 1).astype(np.int32)
+        _city_block(far)
+        want = ndimage.distance_transform_cdt(~seeds, metric="taxicab")
+        np.testing.assert_array_equal(far, want)
+        state = rng.integers(0, 3, shape).astype(np.uint8)
+        np.testing.assert_array_equal(_to_sweep_per_k(state),
+                                      np.count_nonzero(state == 0, axis=(0, 1)))

@@ -119,24 +119,25 @@ def test_auto_volume_mode_follows_the_solver(compose_sim_cfg):
     assert build_simulation(cfg, solver=sweeps).volume_mode == "velocity"
 
 
-def test_displacement_from_the_start_keeps_the_rk2_paths_volume(compose_sim_cfg):
-    """sim.volume_path=start (default): each particle moves by the displacement where it
-    stood when the step measured the density, one sample with G2P's weights; the previous
-    RK2 path through it after the velocity's move (rk2) costs two more samples. Both
-    correct the volume alike: a network's dam break keeps the same volume curve within
-    0.3% and corrects as much as the rk2 path (its final volume within 0.3%)."""
+def test_displacement_paths_keep_the_same_volume(compose_sim_cfg):
+    """sim.volume_path: each particle moves by the displacement where the velocity's RK2
+    midpoint sample lies, the sample reading u + d / dt (mid, default: no sample more than
+    without the correction), where it stood when the step measured the density (start,
+    one sample more with G2P's weights), or along an RK2 path through it after the
+    velocity's move (rk2, two more samples). All three correct the volume alike: a
+    network's dam break keeps the same volume curve within 0.3%."""
     from neuroflip.learn.nn_solver import NNSolver
 
     rows = {}
-    for path in ("start", "rk2"):
+    for path in ("mid", "start", "rk2"):
         sim = build_simulation(compose_sim_cfg("scene=dam_break", "resolution=24",
                                                f"sim.volume_path={path}"),
                                solver=NNSolver(warmup_frames=2))
         assert sim.volume_mode == "position"
-        rows[path] = [sim.advance_frame()["volume_ratio"] for _ in range(16)]
-    a, b = np.array(rows["start"]), np.array(rows["rk2"])
-    assert not np.array_equal(a, b)
-    assert np.abs(a - b).max() < 3e-3, np.abs(a - b).max()
+        rows[path] = np.array([sim.advance_frame()["volume_ratio"] for _ in range(16)])
+    for a, b in (("mid", "start"), ("mid", "rk2"), ("start", "rk2")):
+        assert not np.array_equal(rows[a], rows[b])
+        assert np.abs(rows[a] - rows[b]).max() < 3e-3, (a, b, np.abs(rows[a] - rows[b]).max())
 
 
 def test_volume_correction_once_a_frame(compose_sim_cfg):

@@ -135,21 +135,26 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
         sys.stdout.flush()
     for R in s.get("step_resolutions", []):
         out.setdefault("steps", {})[str(R)] = e = whole_step(cfg, ncfg, int(R))
-        print(f"R={R:<4d} whole step, median ms per frame: PCG {e['pcg_step_ms']:.1f} "
-              f"(solve {e['pcg_solve_ms']:.1f}), NN {e['nn_step_ms']:.1f} "
-              f"(solve {e['nn_solve_ms']:.1f})")
+        print(f"R={R:<4d} whole step, mean ms per frame (total time over the frames): PCG "
+              f"{e['pcg_step_ms']:.1f} (solve {e['pcg_solve_ms']:.1f}), NN "
+              f"{e['nn_step_ms']:.1f} (solve {e['nn_solve_ms']:.1f}); medians: PCG "
+              f"{e['pcg_step_ms_median']:.1f}, NN {e['nn_step_ms_median']:.1f} -> "
+              f"{e['ratio_of_medians']:.3f}")
         for label in ("pcg", "nn"):
             st = e[f"{label}_stage_ms"]
-            print(f"         {label}: {e[f'{label}_substeps_per_frame']:g} substeps/frame; "
+            print(f"         {label}: substeps per frame {e[f'{label}_substeps']}; mean ms: "
                   + "  ".join(f"{k} {v:.1f}" for k, v in sorted(st.items())))
         out["targets"].append(target(f"nn_step_over_pcg_step_R{R}", e["ratio"], "<=", 0.8))
     return out
 
 
 def whole_step(cfg, ncfg, R):
-    """Median ms per frame of the whole step with the config's PCG and with the network,
-    the same scene and frames (after the network's PCG warm-up), the two runs' frames
-    measured alternately (``measure_runs_interleaved``)."""
+    """Mean ms per frame (the total time over the frames) of the whole step with the
+    config's PCG and with the network, the same scene and frames (after the network's
+    PCG warm-up), the two runs' frames measured alternately (``measure_runs_interleaved``),
+    and their ratio. The medians as well: before 2026-12-18 afternoon the ratio was
+    theirs, which flattered the network (its frames of one substep fewer than PCG's make
+    a cluster its median sits in) and jumped by 0.1 with one noisy frame."""
     from neuroflip.bench.timing import measure_runs_interleaved
 
     warm = int(ncfg.get("warmup_frames", 8)) + 2
@@ -161,15 +166,19 @@ def whole_step(cfg, ncfg, R):
     runs = measure_runs_interleaved(cfgs, R, max(cfg.thread_counts), warm,
                                     int(cfg.nn_speed.step_frames))
     res = {}
+    nan = float("nan")
     for label, m in zip(("pcg", "nn"), runs):
         if m is None:  # a raw network that blows up (said above): measure nothing
-            m = {"step_ms": float("nan"), "solve_ms": float("nan"), "stage_ms": {},
-                 "substeps_per_frame": float("nan")}
-        res[f"{label}_step_ms"] = m["step_ms"]
-        res[f"{label}_solve_ms"] = m["solve_ms"]
+            m = {"step_ms_mean": nan, "solve_ms_mean": nan, "step_ms": nan,
+                 "stage_ms_mean": {}, "substeps": [], "substeps_per_frame": nan}
+        res[f"{label}_step_ms"] = m["step_ms_mean"]
+        res[f"{label}_solve_ms"] = m["solve_ms_mean"]
+        res[f"{label}_step_ms_median"] = m["step_ms"]
         # where the rest goes: the network's flow takes its own substeps, and the volume
         # correction moves its particles by a second (loose) solve (sim.volume_mode=auto)
-        res[f"{label}_stage_ms"] = m["stage_ms"]
+        res[f"{label}_stage_ms"] = m["stage_ms_mean"]
+        res[f"{label}_substeps"] = m["substeps"]
         res[f"{label}_substeps_per_frame"] = m["substeps_per_frame"]
     res["ratio"] = res["nn_step_ms"] / res["pcg_step_ms"]
+    res["ratio_of_medians"] = res["nn_step_ms_median"] / res["pcg_step_ms_median"]
     return res

@@ -18,6 +18,10 @@ def median(xs):
     return float(statistics.median(xs)) if xs else float("nan")
 
 
+def mean(xs):
+    return float(statistics.fmean(xs)) if xs else float("nan")
+
+
 def timed(fn, repeats):
     """(median ms over ``repeats`` calls of fn, fn's last result)."""
     ts, out = [], None
@@ -52,12 +56,22 @@ class _FrameLog:
         med = {k: median([p[k] for p in per_frame]) for k in stages}
         non_pressure = [sum(v for k, v in p.items() if k != "solve") for p in per_frame]
         particle = [sum(p.get(k, 0.0) for k in PARTICLE_STAGES) for p in per_frame]
+        steps = [r["step_ms"] for r in rows]
         return {
             "stage_ms": med,
             "non_pressure_ms": median(non_pressure),
             "solve_ms": med["solve"],
             "particle_stages_ms": median(particle),
-            "step_ms": median([r["step_ms"] for r in rows]),
+            "step_ms": median(steps),
+            # the means: total time over the frames, per frame. A run whose substep count
+            # changes within the frames has two clusters of frame times, and a median then
+            # sits in one of them (or jumps between them with noise): ratios of runs are
+            # ratios of these
+            "step_ms_mean": mean(steps),
+            "non_pressure_ms_mean": mean(non_pressure),
+            "solve_ms_mean": mean([p["solve"] for p in per_frame]),
+            "stage_ms_mean": {k: mean([p[k] for p in per_frame]) for k in stages},
+            "substeps": [int(r["substeps"]) for r in rows],
             "particles": int(median([r["particles"] for r in rows])),
             "fluid_cells": int(median([r["fluid_cells"] for r in rows])),
             "pcg_iters_per_frame": median([r["solver_iters"] for r in rows]),

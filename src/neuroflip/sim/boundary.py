@@ -340,6 +340,18 @@ def box_slices(lo, hi, axis=None):
     return tuple(slice(int(a), int(b) + e) for a, b, e in zip(lo, hi, ext))
 
 
+@njit(parallel=True, cache=True)
+def velocity_plus_displacement(d, u, dt, axis, lo, hi):
+    """d = u + d / dt over one component's faces of the box [lo, hi) (the faces one past
+    hi along ``axis`` included), in place: the velocity that moves a particle by u dt and
+    the displacement d (sim.volume_path=mid)."""
+    e0, e1, e2 = int(axis == 0), int(axis == 1), int(axis == 2)
+    for i in prange(lo[0], hi[0] + e0):
+        for j in range(lo[1], hi[1] + e1):
+            for k in range(lo[2], hi[2] + e2):
+                d[i, j, k] = u[i, j, k] + d[i, j, k] / dt
+
+
 def add_body_force(vel, axis, lo, hi, dv):
     """Add dv (m/s) to every face of one component inside the box."""
     if dv != 0.0:

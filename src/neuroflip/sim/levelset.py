@@ -222,11 +222,12 @@ def _city_block(far):
     """City-block distance transform in place (separable: one forward and one backward
     pass along each axis)."""
     bx, by, bz = far.shape
-    for j in prange(by):
-        for k in range(bz):
-            for i in range(1, bx):
+    for j in prange(by):  # (along i: the k-rows of one j, contiguous, as vector loops)
+        for i in range(1, bx):
+            for k in range(bz):
                 far[i, j, k] = min(far[i, j, k], far[i - 1, j, k] + 1)
-            for i in range(bx - 2, -1, -1):
+        for i in range(bx - 2, -1, -1):
+            for k in range(bz):
                 far[i, j, k] = min(far[i, j, k], far[i + 1, j, k] + 1)
     for i in prange(bx):
         for k in range(bz):
@@ -340,9 +341,21 @@ def _sweep_pipelined(dist, state, dirty, rlo, rhi, band, kcuts, block):
                             kcuts[chunk + 1], sk, band)
 
 
+@njit(cache=True)
+def _to_sweep_per_k(state):
+    """The number of cells to sweep (state 0) in each k-plane of the box."""
+    bx, by, bz = state.shape
+    per_k = np.zeros(bz, np.int64)
+    for i in range(bx):
+        for j in range(by):
+            for k in range(bz):
+                per_k[k] += state[i, j, k] == 0
+    return per_k
+
+
 def _balanced_cuts(state, T):
     """Cut the k-range into T chunks holding about the same number of cells to sweep."""
-    per_k = np.count_nonzero(state == 0, axis=(0, 1)).astype(np.float64)
+    per_k = _to_sweep_per_k(state).astype(np.float64)
     total = per_k.sum()
     bz = state.shape[2]
     if T <= 1 or total == 0 or bz < 2:

@@ -96,18 +96,26 @@ def _rk2_target(uf, vf, wf, x, y, z, dt, inv_dx, nx, ny, nz):
 
 
 @njit(parallel=True, cache=True)
-def advect(pos, u, v, w, dx, dt, extent, open_mask, gone):
+def advect(pos, u, v, w, dx, dt, extent, open_mask, gone, ua=None, va=None, wa=None):
     """Midpoint (RK2) advection through the grid velocity; walls clamp, open sides flag
-    ``gone``. The grids are read through their flat views (``interp.sample_flat``): the
-    same numbers as ``sample_velocity`` on the 3-d arrays."""
+    ``gone``. With (ua, va, wa), the midpoint's sample reads them instead (the velocity
+    plus the position correction's displacement over dt: sim.volume_path=mid). The grids
+    are read through their flat views (``interp.sample_flat``): the same numbers as
+    ``sample_velocity`` on the 3-d arrays."""
     inv_dx = 1.0 / dx
     eps = 1e-4 * dx
     nx, ny, nz = v.shape[0], u.shape[1], u.shape[2]
     uf, vf, wf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
+    if ua is None:  # (numba prunes the branch the argument's type rules out)
+        af, bf, cf = uf, vf, wf
+    else:
+        af, bf, cf = ua.reshape(-1), va.reshape(-1), wa.reshape(-1)
     for p in prange(pos.shape[0]):
-        tx, ty, tz = _rk2_target(uf, vf, wf, pos[p, 0], pos[p, 1], pos[p, 2], dt, inv_dx,
-                                 nx, ny, nz)
-        _move(pos, gone, p, tx, ty, tz, eps, extent, open_mask)
+        x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
+        a, b, c = sample_velocity_flat(uf, vf, wf, x, y, z, inv_dx, nx, ny, nz)
+        a, b, c = sample_velocity_flat(af, bf, cf, x + 0.5 * dt * a, y + 0.5 * dt * b,
+                                       z + 0.5 * dt * c, inv_dx, nx, ny, nz)
+        _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent, open_mask)
 
 
 @njit(parallel=True, cache=True)
@@ -129,17 +137,26 @@ def displace(pos, d, dx, extent, open_mask, gone):
                   eps, extent, open_mask)
 
 
+# where the fused pass moves a particle by the position correction's displacement
+# (sim.volume_path): by its value where the particle stood (start), along its own RK2 path
+# after the velocity's move (rk2), or through the velocity's midpoint sample of u + d / dt
+# (mid: the caller passes that sum as the displacement)
+PATHS = {"start": 0, "rk2": 1, "mid": 2}
+
+
 @njit(parallel=True, cache=True)
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
-               gone, key, shape, bounds, du=None, dv=None, dw=None, from_start=True):
+               gone, key, shape, bounds, du=None, dv=None, dw=None, path=0):
     """G2P (``transfer.flip_update``, the PIC/FLIP blend of ``transfer.g2p``) and then RK2
     advection (``advect``) in one pass over the particles: the first advection sample is
     the PIC value G2P already took. With face displacements (du, dv, dw: metres, the
-    position correction's), each particle that stays in the domain then moves by them
-    too: ``from_start``, by their value where it stood before the velocity's move (with
-    G2P's weights; ``displacement_at`` then ``displace``), else along them from where
-    that move took it (``advect`` with dt = 1 through them). The same numbers as those
-    passes one after the other.
+    position correction's), each particle that stays in the domain also moves by them,
+    along ``path`` (``PATHS``): 0, by their value where it stood before the velocity's
+    move (with G2P's weights; ``displacement_at`` then ``displace``); 1, along them from
+    where that move took it (``advect`` with dt = 1 through them); 2, with (du, dv, dw)
+    the velocity plus the displacement over dt, whose sample the RK2 midpoint reads
+    (``advect`` with them as its midpoint's grids: no sample more than without them).
+    The same numbers as those passes one after the other.
     Also writes each particle's new cell (``interp.cell_key``) into ``key`` and the new
     positions' per-thread (min, max) into bounds (T, 2, 3), for the next step's sort and
     active box. The grids are read through their flat views (``interp.sample_flat``): the
@@ -150,6 +167,9 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     else:
         displace = True
         df, dvf, dwf = du.reshape(-1), dv.reshape(-1), dw.reshape(-1)
+    from_start = displace and path == 0
+    along = displace and path == 1
+    mid = displace and path == 2
     inv_dx = 1.0 / dx
     eps = 1e-4 * dx
     r = flip_ratio
@@ -158,6 +178,8 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     nx, ny, nz = shape[0], shape[1], shape[2]
     uf, vf, wf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
     uof, vof, wof = u_old.reshape(-1), v_old.reshape(-1), w_old.reshape(-1)
+    # the RK2 midpoint's grids: the velocity's, or (mid) the velocity's plus d / dt
+    mf, mvf, mwf = (df, dvf, dwf) if mid else (uf, vf, wf)
     su0, su1 = strides_u(nx + 1, ny, nz)
     sv0, sv1 = strides_u(nx, ny + 1, nz)
     sw0, sw1 = strides_u(nx, ny, nz + 1)
@@ -171,7 +193,7 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
             pu, ou = sample_pair_flat(uf, uof, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
             pv, ov = sample_pair_flat(vf, vof, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
             pw, ow = sample_pair_flat(wf, wof, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
-            if displace and from_start:  # (sample_velocity's arithmetic, G2P's corners)
+            if from_start:  # (sample_velocity's arithmetic, G2P's corners)
                 qa = sample_flat(df, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
                 qb = sample_flat(dvf, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
                 qc = sample_flat(dwf, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
@@ -181,14 +203,14 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
             vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
             vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
             # the RK2 midpoint step (as ``advect``)
-            a, b, c = sample_velocity_flat(uf, vf, wf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
+            a, b, c = sample_velocity_flat(mf, mvf, mwf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
                                            z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
             nxp, nyp, nzp = _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent,
                                   open_mask)
-            if displace and from_start and not gone[p]:  # (``displace``)
+            if from_start and not gone[p]:  # (``displace``)
                 nxp, nyp, nzp = _move(pos, gone, p, nxp + qa, nyp + qb, nzp + qc, eps, extent,
                                       open_mask)
-            elif displace and not gone[p]:  # (``advect``'s RK2 step, dt = 1)
+            elif along and not gone[p]:  # (``advect``'s RK2 step, dt = 1)
                 tx, ty, tz = _rk2_target(df, dvf, dwf, nxp, nyp, nzp, 1.0, inv_dx, nx, ny, nz)
                 nxp, nyp, nzp = _move(pos, gone, p, tx, ty, tz, eps, extent, open_mask)
             key[p] = cell_key(nxp, nyp, nzp, inv_dx, nx, ny, nz)

@@ -149,7 +149,7 @@ class SimParams:
     volume_mode: str = "auto"  # auto | position | velocity: what the correction changes
     volume_tol: float = 0.1  # position: the relative residual of its displacement solve
     volume_warm_start: bool = True  # position: that solve starts from the last step's answer
-    volume_path: str = "start"  # position: where a particle reads its displacement (start | rk2)
+    volume_path: str = "mid"  # position: where a particle reads its displacement: mid|start|rk2
     volume_every: str = "step"  # position: correct every substep, or on a frame's last (frame)
     jitter: float = 0.05  # seeding: particles anywhere in their sub-cell (1) .. at its centre (0)
     surface_band: float = 2.0  # seeding: cells below the surface seeded unjittered
@@ -191,7 +191,7 @@ VOLUME_MODES = ("auto", "velocity", "position")
 # position mode: start = the displacement at the particle's position when the step measured
 # its density (one sample, with G2P's weights); rk2 = an RK2 path through it from the
 # particle's advected position (two samples; the path before 2026-12-17 evening)
-VOLUME_PATHS = ("start", "rk2")
+VOLUME_PATHS = ("start", "mid", "rk2")
 # position mode: the second solve every substep, or once a frame, on its last substep (the
 # excess of the frame's substeps taken out at once)
 VOLUME_EVERY = ("step", "frame")

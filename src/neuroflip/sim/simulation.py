@@ -435,12 +435,22 @@ class Simulation:
         if disp is None:
             extra = ()
         else:
-            extra = (*disp, self.params.volume_path == "start")
+            if self.params.volume_path == "mid":
+                disp = self._velocity_plus_displacement(disp, dt)
+            extra = (*disp, particles.PATHS[self.params.volume_path])
         particles.g2p_advect(self.pos, self.vel, *self.u, *u_old, self.dx, dt,
                              self.params.flip_ratio, self.extent, self.open_mask, gone,
                              self._key, np.asarray(self.grid.shape, np.int64), bounds, *extra)
         self._bounds = np.stack([bounds[:, 0].min(axis=0), bounds[:, 1].max(axis=0)])
         return gone
+
+    def _velocity_plus_displacement(self, disp, dt):
+        """sim.volume_path=mid: u + disp / dt on the box's faces, in place of disp (every
+        reader lies inside the box): the grids the RK2 midpoint's sample reads, so that a
+        particle moves by the velocity and the displacement where that sample lies."""
+        for a in range(3):
+            boundary.velocity_plus_displacement(disp[a], self.u[a], dt, a, self.lo, self.hi)
+        return disp
 
     # ------------------------------------------------------------ the step
     def step(self, dt, frame_end=True):
@@ -481,6 +491,14 @@ class Simulation:
         if self.fast:  # (the displacement in the same pass)
             with self._timed("g2p_advect"):
                 gone = self._g2p_advect(u_old, dt, disp)
+                self._advect(dt, gone)
+        elif disp is not None and self.params.volume_path == "mid":
+            with self._timed("g2p"):
+                self._transfer_to_particles(u_old)
+            with self._timed("advect"):
+                gone = np.zeros(self.pos.shape[0], np.bool_)
+                particles.advect(self.pos, *self.u, self.dx, dt, self.extent, self.open_mask,
+                                 gone, *self._velocity_plus_displacement(disp, dt))
                 self._advect(dt, gone)
         elif disp is not None and self.params.volume_path == "start":
             with self._timed("volume"):  # where each particle stands now
