@@ -49,6 +49,8 @@ nn_speed:            # neuroflip-bench task=nn_speed: NN against cold PCG on ide
   step_frames: 10          # frames measured after the network's warm-up + 2, PCG's and the
                            # network's frames alternating (the shipped network runs the
                            # R = 80 dam break past frame 25; earlier ones blew up at 17)
+  step_rounds: 3           # those frames run this many times from a fresh start; each frame
+                           # counts its fastest round (the ratio: of the totals over the frames)
   network: nn        # nn = the shipped network, or a .ckpt path
 
 nn:                  # options of network solvers here (see conf/solver/nn.yaml)

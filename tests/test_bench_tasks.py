@@ -56,7 +56,8 @@ def test_table1_task_writes_the_table(tmp_path):
 def test_nn_speed_task_compares_the_network_with_pcg(tmp_path):
     out, text = bench(tmp_path, "task=nn_speed", "nn_speed.resolutions=[16]",
                       "nn_speed.warmup_frames=9", "nn_speed.systems=1", "peer_repeats=1",
-                      "nn_speed.step_resolutions=[16]", "nn_speed.step_frames=2")
+                      "nn_speed.step_resolutions=[16]", "nn_speed.step_frames=2",
+                      "nn_speed.step_rounds=2")
     r = json.load(open(out / "nn_speed.json"))
     e = r["resolutions"]["16"]
     from torch import nn
@@ -76,6 +77,10 @@ def test_nn_speed_task_compares_the_network_with_pcg(tmp_path):
     assert "of the fp32 rate" in text and "of the bf16 rate" in text
     st = r["steps"]["16"]
     assert st["pcg_step_ms"] > 0 and st["nn_step_ms"] > 0 and st["ratio"] > 0
+    # each frame's fastest of the two rounds: no round's total is below the best frames'
+    assert st["rounds"] == 2 and len(st["round_ratios"]) == 2
+    assert min(st["nn_round_ms"]) >= st["nn_step_ms"] - 1e-9
+    assert min(st["pcg_round_ms"]) >= st["pcg_step_ms"] - 1e-9
     assert "target: nn_step_over_pcg_step_R16 = " in text
 
 

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numba
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from neuroflip.bench.report import target
@@ -135,11 +136,12 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
         sys.stdout.flush()
     for R in s.get("step_resolutions", []):
         out.setdefault("steps", {})[str(R)] = e = whole_step(cfg, ncfg, int(R))
-        print(f"R={R:<4d} whole step, mean ms per frame (total time over the frames): PCG "
-              f"{e['pcg_step_ms']:.1f} (solve {e['pcg_solve_ms']:.1f}), NN "
-              f"{e['nn_step_ms']:.1f} (solve {e['nn_solve_ms']:.1f}); medians: PCG "
-              f"{e['pcg_step_ms_median']:.1f}, NN {e['nn_step_ms_median']:.1f} -> "
-              f"{e['ratio_of_medians']:.3f}")
+        print(f"R={R:<4d} whole step, mean ms per frame (total time over the frames, each "
+              f"frame's least of {e['rounds']} rounds): PCG {e['pcg_step_ms']:.1f} (solve "
+              f"{e['pcg_solve_ms']:.1f}), NN {e['nn_step_ms']:.1f} (solve "
+              f"{e['nn_solve_ms']:.1f}); each round's ratio "
+              + ", ".join(f"{x:.3f}" for x in e["round_ratios"])
+              + f"; ratio of the medians {e['ratio_of_medians']:.3f}")
         for label in ("pcg", "nn"):
             st = e[f"{label}_stage_ms"]
             print(f"         {label}: substeps per frame {e[f'{label}_substeps']}; mean ms: "
@@ -149,36 +151,59 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
 
 
 def whole_step(cfg, ncfg, R):
-    """Mean ms per frame (the total time over the frames) of the whole step with the
-    config's PCG and with the network, the same scene and frames (after the network's
-    PCG warm-up), the two runs' frames measured alternately (``measure_runs_interleaved``),
-    and their ratio. The medians as well: before 2026-12-18 afternoon the ratio was
-    theirs, which flattered the network (its frames of one substep fewer than PCG's make
-    a cluster its median sits in) and jumped by 0.1 with one noisy frame."""
-    from neuroflip.bench.timing import measure_runs_interleaved
+    """The whole step with the config's PCG and with the network on the same scene and
+    frames (after the network's PCG warm-up), the two runs' frames measured alternately
+    (``interleaved_frame_logs``), ``nn_speed.step_rounds`` times from a fresh start (the
+    same frames each round: the runs are deterministic). Each frame's time is its least
+    over the rounds (a frame that one burst of this VM's noise slowed counts as fast as
+    it can run), and the ratio is that of the two runs' totals over the frames: mean ms
+    per frame. Before 2026-12-18 afternoon it was the ratio of one round's medians, which
+    flattered the network (its frames of one substep fewer than PCG's make a cluster its
+    median sits in: 0.70-0.78 where the totals gave 0.82-0.88) and jumped by 0.1 when
+    one noisy frame moved the median between the clusters; the medians are still printed."""
+    from neuroflip.bench.timing import interleaved_frame_logs
 
     warm = int(ncfg.get("warmup_frames", 8)) + 2
+    frames = int(cfg.nn_speed.step_frames)
+    rounds = max(1, int(cfg.nn_speed.get("step_rounds", 1)))
     cfgs = []
     for solver in (cfg.solver, ncfg):
         c = cfg.copy()
         OmegaConf.update(c, "solver", solver, merge=False)
         cfgs.append(c)
-    runs = measure_runs_interleaved(cfgs, R, max(cfg.thread_counts), warm,
-                                    int(cfg.nn_speed.step_frames))
-    res = {}
+    step = {"pcg": [], "nn": []}  # [round][frame] ms
+    stages = {"pcg": [], "nn": []}
+    substeps = {}
+    for _ in range(rounds):
+        logs = interleaved_frame_logs(cfgs, R, max(cfg.thread_counts), warm, frames)
+        for label, log in zip(("pcg", "nn"), logs):
+            if log is None:  # a raw network that blows up (said above): measure nothing
+                continue
+            step[label].append([r["step_ms"] for r in log.rows])
+            stages[label].append(log.per_frame)
+            substeps[label] = [int(r["substeps"]) for r in log.rows]
+    res = {"rounds": rounds}
     nan = float("nan")
-    for label, m in zip(("pcg", "nn"), runs):
-        if m is None:  # a raw network that blows up (said above): measure nothing
-            m = {"step_ms_mean": nan, "solve_ms_mean": nan, "step_ms": nan,
-                 "stage_ms_mean": {}, "substeps": [], "substeps_per_frame": nan}
-        res[f"{label}_step_ms"] = m["step_ms_mean"]
-        res[f"{label}_solve_ms"] = m["solve_ms_mean"]
-        res[f"{label}_step_ms_median"] = m["step_ms"]
+    for label in ("pcg", "nn"):
+        if not step[label]:
+            res.update({f"{label}_step_ms": nan, f"{label}_solve_ms": nan,
+                        f"{label}_step_ms_median": nan, f"{label}_stage_ms": {},
+                        f"{label}_substeps": [], f"{label}_round_ms": []})
+            continue
+        t = np.array(step[label])  # (rounds, frames)
+        best = t.argmin(axis=0)  # each frame's fastest round, whose stages are printed
+        per_frame = [stages[label][r][f] for f, r in enumerate(best)]
+        res[f"{label}_step_ms"] = float(t.min(axis=0).mean())
+        res[f"{label}_round_ms"] = [float(x) for x in t.mean(axis=1)]
+        res[f"{label}_step_ms_median"] = float(np.median(t.min(axis=0)))
         # where the rest goes: the network's flow takes its own substeps, and the volume
         # correction moves its particles by a second (loose) solve (sim.volume_mode=auto)
-        res[f"{label}_stage_ms"] = m["stage_ms_mean"]
-        res[f"{label}_substeps"] = m["substeps"]
-        res[f"{label}_substeps_per_frame"] = m["substeps_per_frame"]
+        res[f"{label}_stage_ms"] = {k: float(np.mean([p[k] for p in per_frame]))
+                                    for k in sorted(per_frame[0])}
+        res[f"{label}_solve_ms"] = res[f"{label}_stage_ms"].get("solve", nan)
+        res[f"{label}_substeps"] = substeps[label]
+        res[f"{label}_substeps_per_frame"] = float(np.mean(substeps[label]))
     res["ratio"] = res["nn_step_ms"] / res["pcg_step_ms"]
     res["ratio_of_medians"] = res["nn_step_ms_median"] / res["pcg_step_ms_median"]
+    res["round_ratios"] = [a / b for a, b in zip(res["nn_round_ms"], res["pcg_round_ms"])]
     return res

@@ -39,7 +39,13 @@ def bench_sim(cfg: DictConfig, run_dir: Path) -> dict:
         peers = compare_peers(systems, float(cfg.solver.tol), int(cfg.peer_repeats))
         t1 = min(cfg.thread_counts)
         entry = dict(main)
-        entry["non_pressure_over_solve"] = main["non_pressure_ms"] / main["solve_ms"]
+        # the ratio of the totals over the frames (since 2026-12-18 afternoon; before, of
+        # the medians, which a window whose substep count changes splits into clusters:
+        # at R = 80 frames 31-50 take 3-5 substeps), the medians' kept beside it
+        entry["non_pressure_over_solve"] = (main["non_pressure_ms_mean"]
+                                            / main["solve_ms_mean"])
+        entry["non_pressure_over_solve_median"] = main["non_pressure_ms"] / main["solve_ms"]
+        entry["substeps"] = main["substeps"]
         entry["threads"] = {str(t): {"particle_stages_ms": v["particle_stages_ms"],
                                      "step_ms": v["step_ms"], "stage_ms": v["stage_ms"]}
                             for t, v in by_threads.items()}
@@ -76,8 +82,11 @@ def print_entry(R, e, tmax, t1):
           f"substeps/frame {e['substeps_per_frame']:.0f}")
     print("   median ms per frame by stage (" + f"{tmax} threads): " +
           "  ".join(f"{k} {v:.2f}" for k, v in st.items()))
-    print(f"   non-pressure stages {e['non_pressure_ms']:.2f} ms vs PCG solve "
-          f"{e['solve_ms']:.2f} ms  ->  ratio {e['non_pressure_over_solve']:.2f}")
+    print(f"   non-pressure stages {e['non_pressure_ms_mean']:.2f} ms vs PCG solve "
+          f"{e['solve_ms_mean']:.2f} ms a frame (means: the totals over the frames)  ->  "
+          f"ratio {e['non_pressure_over_solve']:.2f} (of the medians "
+          f"{e['non_pressure_over_solve_median']:.2f}; {min(e['substeps'])}-"
+          f"{max(e['substeps'])} substeps a frame)")
     if "reference_non_pressure_ms" in e:
         print(f"   the reference kernels (sim.kernels=reference), same run: non-pressure "
               f"{e['reference_non_pressure_ms']:.2f} ms  ->  fast path "

@@ -109,6 +109,13 @@ def measure_runs_interleaved(cfgs, resolution, threads, warmup, frames):
     that this machine's drift (30% within the hour on the VM) reaches every run alike and
     their ratios measure the runs, not the hour. Every run is built and warmed up first.
     A run that fails (SimulationError) gives None and the others go on."""
+    logs = interleaved_frame_logs(cfgs, resolution, threads, warmup, frames)
+    return [None if log is None else log.summary() for log in logs]
+
+
+def interleaved_frame_logs(cfgs, resolution, threads, warmup, frames):
+    """``measure_runs_interleaved``'s frame logs (``_FrameLog``: per-frame rows and stage
+    ms), None for a run that failed."""
     from neuroflip.sim.errors import SimulationError
 
     numba.set_num_threads(threads)
@@ -128,7 +135,7 @@ def measure_runs_interleaved(cfgs, resolution, threads, warmup, frames):
             except SimulationError as e:
                 print(f"R={resolution}: {e}")
                 logs[i] = None
-    return [None if log is None else log.summary() for log in logs]
+    return logs
 
 
 def stage_unit_costs(entry):
