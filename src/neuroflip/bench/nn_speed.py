@@ -159,7 +159,7 @@ def whole_step(cfg, ncfg, R):
     it can run), and the ratio is that of the two runs' totals over the frames: mean ms
     per frame. Before 2026-12-18 afternoon it was the ratio of one round's medians, which
     flattered the network (its frames of one substep fewer than PCG's make a cluster its
-    median sits in: 0.70-0.78 where the totals gave 0.82-0.88) and jumped by 0.1 when
+    median sits in: 0.68-0.78 where the totals gave 0.80-0.88) and jumped by 0.1 when
     one noisy frame moved the median between the clusters; the medians are still printed."""
     from neuroflip.bench.timing import interleaved_frame_logs
 
