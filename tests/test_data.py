@@ -222,6 +222,34 @@ def test_stored_ghost_fluid_target_meets_its_tolerance_from_the_file_alone(tmp_p
     assert c.returncode == 0, c.stdout
 
 
+def test_position_only_and_speed_keys_are_not_a_pcg_datasets_identity(tiny, tmp_path):
+    """PCG's data are made in the velocity mode, where the position correction's keys
+    (sim.volume_path, volume_tol, volume_warm_start, volume_every) and the speed keys
+    (sim.kernels, sim.overlap) change nothing: an index written with other values of them
+    resumes with today's defaults; a key of the velocity mode's system still does not."""
+    import yaml
+
+    from neuroflip.io.dataset import index_config
+
+    src_tmp, src = tiny
+    shutil.copytree(src_tmp, tmp_path / "old")
+    out = tmp_path / "old" / src.name
+    config = yaml.safe_load(index_config(out))
+    assert config["sim"]["volume_mode"] == "velocity" and "volume_path" not in config["sim"]
+    config["sim"].update(volume_path="rk2", volume_tol=0.01, volume_warm_start=False,
+                         volume_every="frame", overlap="off")
+    with h5py.File(out, "r+") as h:
+        h.attrs["config"] = yaml.safe_dump(config, sort_keys=True)
+    p = subprocess.run([GEN, "preset=tiny", f"output={out}", "progress=false",
+                        f"hydra.run.dir={tmp_path / 'again'}"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert json.load(open(tmp_path / "again" / "summary.json"))["simulations_skipped"] == 6
+    p = subprocess.run([GEN, "preset=tiny", f"output={out}", "progress=false",
+                        "sim.volume_stiffness=0.5", f"hydra.run.dir={tmp_path / 'other'}"],
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and "sim.volume_stiffness" in p.stderr
+
+
 def test_an_index_made_before_the_new_sim_keys_still_resumes(tiny, tmp_path):
     """An index written before sim.free_surface, surface_fit, volume_correction,
     volume_stiffness, jitter and surface_band existed was made with the values that
@@ -237,7 +265,7 @@ def test_an_index_made_before_the_new_sim_keys_still_resumes(tiny, tmp_path):
     out = tmp_path / "old" / src.name
     config = yaml.safe_load(index_config(out))
     for key in SIM_KEYS_ADDED:
-        config["sim"].pop(key)
+        config["sim"].pop(key, None)  # (the position-only ones are not stored any more)
     with h5py.File(out, "r+") as h:  # as the older code wrote it
         h.attrs["config"] = yaml.safe_dump(config, sort_keys=True)
     old_values = [f"sim.{k}={v}" for k, v in SIM_KEYS_ADDED.items()]

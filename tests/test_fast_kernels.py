@@ -439,9 +439,10 @@ def test_the_inside_sweep_is_the_full_sweep_inside():
 
 def test_a_network_run_sweeping_the_inside_gives_the_same_frames():
     """The network's step sweeps the liquid's side only: the same frames, bit for bit, as
-    a run that sweeps every distance, and the same phi once read."""
+    a run that sweeps every distance, and the same phi once read (sim.overlap off in
+    both: with it the position solve's round-off differs, test_overlap_gives_the_same_frames)."""
     cfg = compose("simulate", ["scene=dam_break", "resolution=16", "frames=12", "solver=nn",
-                               "solver.warmup_frames=4"])
+                               "solver.warmup_frames=4", "sim.overlap=off"])
     lazy, full = build_simulation(cfg), build_simulation(cfg)
     full.phi_sweep = True
     for _ in range(10):
@@ -539,3 +540,34 @@ def test_velocity_plus_displacement_over_the_box():
         want[sl] = u[sl] + d[sl] / dt
         boundary.velocity_plus_displacement(d, u, dt, axis, lo, hi)
         np.testing.assert_array_equal(d, want)
+
+
+def test_overlap_gives_the_same_frames(monkeypatch):
+    """sim.overlap=on: the network's inside sweep beside the position solve's factor and
+    first PCG pass (two tasks of one parallel region) runs once a substep and gives the
+    frames of sim.overlap=off to round-off (the PCG pass's dot products split otherwise
+    on one thread; the sweep is the same bit for bit)."""
+    from neuroflip.learn.nn_solver import NNSolver
+    from neuroflip.sim import simulation
+
+    calls = []
+    kernel = simulation.overlap.sweep_beside_pcg
+
+    def counted(*args):
+        calls.append(1)
+        return kernel(*args)
+
+    monkeypatch.setattr(simulation.overlap, "sweep_beside_pcg", counted)
+    rows = {}
+    for mode in ("off", "on"):
+        cfg = compose("simulate", ["scene=dam_break", "resolution=24", "frames=10",
+                                   f"sim.overlap={mode}"])
+        sim = build_simulation(cfg, solver=NNSolver(warmup_frames=2))
+        rows[mode] = [sim.advance_frame() for _ in range(10)]
+        if mode == "off":
+            assert not calls
+    assert len(calls) == sum(r["substeps"] for r in rows["on"])
+    for a, b in zip(rows["off"], rows["on"]):
+        assert a["substeps"] == b["substeps"] and a["particles"] == b["particles"]
+        assert abs(a["volume_ratio"] - b["volume_ratio"]) < 1e-9
+        assert abs(a["kinetic_energy"] - b["kinetic_energy"]) <= 1e-9 * a["kinetic_energy"]

@@ -150,8 +150,10 @@ def test_volume_correction_once_a_frame(compose_sim_cfg):
 
     rows, calls = {}, {}
     for every in ("step", "frame"):
+        # (sim.overlap off: with it a step's solve runs beside the level set's sweep, not
+        # through PCGSolver.solve, which this counts)
         sim = build_simulation(compose_sim_cfg("scene=dam_break", "resolution=24",
-                                               f"sim.volume_every={every}"),
+                                               f"sim.volume_every={every}", "sim.overlap=off"),
                                solver=NNSolver(warmup_frames=2))
         n = []
         solve = PCGSolver.solve
@@ -190,7 +192,8 @@ def test_warm_started_position_solve_keeps_the_volume(compose_sim_cfg):
     rows, iters = {}, {}
     for warm in (True, False):
         sim = build_simulation(compose_sim_cfg("scene=dam_break", "resolution=24",
-                                               f"sim.volume_warm_start={str(warm).lower()}"),
+                                               f"sim.volume_warm_start={str(warm).lower()}",
+                                               "sim.overlap=off"),  # (solve calls counted)
                                solver=NNSolver(warmup_frames=2))
         assert sim.volume_mode == "position"
         calls = []

@@ -19,5 +19,6 @@ volume_tol: 0.1            # position: relative residual of that solve (MIC(0)-P
 volume_warm_start: true    # position: that solve starts from the last step's potential (false: from zero, as before 2026-12-17)
 volume_path: mid           # position: each particle moves by the displacement where the velocity's RK2 midpoint sample lies, that sample reading u + d/dt (mid: no sample more than without the correction, 2026-12-18 afternoon), or where it was when the step measured the density (start: one sample more, in G2P's pass; the default before), or along an RK2 path through it after the velocity's move (rk2: two more samples, the path before 2026-12-17 evening)
 volume_every: step         # position: the second solve every substep (step), or on each frame's last substep only (frame: the frame's excess taken out at once)
+overlap: auto              # the network's step: the level set's inside sweep (its inputs alone read it) on one thread beside the position solve's MIC(0) factor and first PCG pass on the other, both latency-bound (auto: with 2 numba threads; on; off: one after the other; the same frames to round-off)
 jitter: 0.05         # particle seeding: random offset within the sub-cell, 1 = anywhere .. 0 = at its centre
 surface_band: 2.0    # particle seeding: sub-cells within this many cells of the liquid surface sit at their centre (no jitter)

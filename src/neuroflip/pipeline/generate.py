@@ -73,7 +73,19 @@ def driver_config(cfg) -> dict:
 
 # sim.* keys that change how fast frames are made, not what they hold (the kernels give
 # the same frames within round-off): not part of a dataset's identity
-SIM_SPEED_KEYS = ("kernels",)
+SIM_SPEED_KEYS = ("kernels", "overlap")
+# sim.* keys read by the position correction alone (sim.volume_mode=position): a dataset
+# made in the velocity mode (PCG's) holds the same frames whatever they are, so they are
+# not part of its identity either (their defaults changed on 2026-12-17 and 12-18, and an
+# index written before then would otherwise not resume)
+POSITION_KEYS = ("volume_tol", "volume_warm_start", "volume_path", "volume_every")
+
+
+def identity_sim(sim: dict) -> dict:
+    """The sim.* keys of a dataset's identity: all but the speed keys and, in the velocity
+    mode, the position correction's."""
+    drop = SIM_SPEED_KEYS + (POSITION_KEYS if sim.get("volume_mode") == "velocity" else ())
+    return {k: v for k, v in sim.items() if k not in drop}
 
 
 def data_config(cfg) -> dict:
@@ -84,7 +96,7 @@ def data_config(cfg) -> dict:
         # position): an index made before the key, by PCG, holds the velocity mode's systems
         sim["volume_mode"] = resolve_volume_mode(sim["volume_mode"], driver["name"] == "pcg")
     return {"preset": {**PRESET_KEYS_ADDED, **OmegaConf.to_container(cfg.preset, resolve=True)},
-            "sim": {k: v for k, v in sim.items() if k not in SIM_SPEED_KEYS},
+            "sim": identity_sim(sim),
             "shard": int(cfg.shard), "seed_base": int(cfg.seed_base),
             "tolerance": float(cfg.tolerance), "max_iters": int(cfg.max_iters),
             "driver": driver}
@@ -216,7 +228,7 @@ def generate(cfg: DictConfig, run_dir: Path) -> dict:
     if index.exists():
         have = yaml.safe_load(index_config(index)) or {}
         if isinstance(have.get("sim"), dict):  # an older index resumes where nothing changed
-            have["sim"] = {**SIM_KEYS_ADDED, **have["sim"]}
+            have["sim"] = identity_sim({**SIM_KEYS_ADDED, **have["sim"]})
         if isinstance(have.get("preset"), dict):
             have["preset"] = {**PRESET_KEYS_ADDED, **have["preset"]}
         if have:

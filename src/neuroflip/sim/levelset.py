@@ -376,7 +376,30 @@ def _write_signed(phi, lo, ind, dist):
                 phi[lo[0] + i, lo[1] + j, lo[2] + k] = d if ind[i, j, k] > 0.0 else -d
 
 
-def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=True):
+class PendingSweep:
+    """A band-limited sweep set up and not yet run (``signed_distance_box(defer=True)``):
+    phi already holds the seeds (and +-band elsewhere); ``finish`` runs the sweeps and
+    writes the swept distances, ``arrays`` are the sweep's own (a caller that runs it
+    beside other work: ``sim.overlap``)."""
+
+    def __init__(self, dist, state, dirty, rlo, rhi, band, cuts, block, lo, ind, phi):
+        self.arrays = (dist, state, dirty, rlo, rhi, float(band))
+        self.cuts, self.block = cuts, block
+        self.serial_cuts = np.array([0, state.shape[2]], np.int64)
+        self.serial_block = state.shape[0]
+        self.lo, self.ind, self.phi = np.asarray(lo, np.int64), ind, phi
+
+    def finish(self, swept=False):
+        """Run the eight sweeps (unless ``swept``: someone ran them on ``arrays``), then
+        write the distances into phi."""
+        if not swept:
+            _sweep_pipelined(*self.arrays, self.cuts, self.block)
+        _write_signed(self.phi, self.lo, self.ind, self.arrays[0])
+        return self.phi
+
+
+def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=True,
+                        defer=False):
     """The fast path of ``signed_distance``: ``ind`` is the indicator over the box at
     ``lo``; writes phi over the box in place (the caller keeps ``band`` elsewhere).
 
@@ -386,7 +409,9 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=Tr
     liquid's side only and leaves +band outside the seeds: the same values inside, bit
     for bit, since a non-seed cell inside has no neighbour outside (it would be a seed),
     so no update inside reads, or is woken by, a cell outside. That is what a network's
-    inputs read (phi at every FLUID cell and its six neighbours, inside or seeds)."""
+    inputs read (phi at every FLUID cell and its six neighbours, inside or seeds).
+    ``defer`` (with a sweep): write the seeds and return a ``PendingSweep`` instead of
+    sweeping (the same distances once it finishes)."""
     if sweep not in (True, False, "inside"):
         raise ValueError(f"sweep must be True, False or 'inside', not {sweep!r}")
     shape = ind.shape
@@ -412,24 +437,29 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=Tr
         cuts, block = np.array([0, shape[2]], np.int64), shape[0]
     else:
         cuts, block = _balanced_cuts(state, T), SWEEP_BLOCK
-    _sweep_pipelined(dist, state, dirty, rlo, rhi, float(band), cuts, block)
-    _write_signed(phi, np.asarray(lo, np.int64), ind, dist)
-    return phi
+    pending = PendingSweep(dist, state, dirty, rlo, rhi, band, cuts, block, lo, ind, phi)
+    if defer:
+        _write_signed(phi, pending.lo, ind, dist)  # (the seeds, and +-band beyond them)
+        return pending
+    return pending.finish()
 
 
-def liquid_level_set_into(phi, density, lo, hi, band, fit="splat", thin=False, sweep=True):
+def liquid_level_set_into(phi, density, lo, hi, band, fit="splat", thin=False, sweep=True,
+                          defer=False):
     """``liquid_level_set`` written into ``phi`` over the box [lo, hi) (phi must already
     hold ``band`` outside it): the simulation's path, with no full-grid temporaries.
     ``sweep=False``: the surface cells only; ``"inside"``: the liquid's side only
-    (``signed_distance_box``)."""
+    (``signed_distance_box``). ``defer``: returns the ``PendingSweep`` (None for an empty
+    box or no sweep), phi holding the seeds."""
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
     shape = tuple(int(x) for x in np.maximum(hi - lo, 0))
     if min(shape) <= 0:
-        return phi
+        return None if defer else phi
     ind = np.empty(shape)
     _box_indicator(density, lo, hi, fit == "linear", ind)
-    return signed_distance_box(ind, lo, band, thin, phi, sweep=sweep)
+    out = signed_distance_box(ind, lo, band, thin, phi, sweep=sweep, defer=defer and sweep)
+    return (out if isinstance(out, PendingSweep) else None) if defer else out
 
 
 SURFACE_FITS = ("splat", "linear")

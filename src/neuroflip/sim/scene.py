@@ -151,6 +151,7 @@ class SimParams:
     volume_warm_start: bool = True  # position: that solve starts from the last step's answer
     volume_path: str = "mid"  # position: where a particle reads its displacement: mid|start|rk2
     volume_every: str = "step"  # position: correct every substep, or on a frame's last (frame)
+    overlap: str = "auto"  # the inside sweep beside the position solve: auto (2 threads) | on | off
     jitter: float = 0.05  # seeding: particles anywhere in their sub-cell (1) .. at its centre (0)
     surface_band: float = 2.0  # seeding: cells below the surface seeded unjittered
     kernels: str = "fast"  # fast | reference: the step's kernels (debug: the previous ones)
@@ -171,6 +172,7 @@ class SimParams:
                   ("volume_tol", 0 < p.volume_tol < 1, "a number in (0, 1)"),
                   ("volume_path", p.volume_path in VOLUME_PATHS, f"one of {list(VOLUME_PATHS)}"),
                   ("volume_every", p.volume_every in VOLUME_EVERY, f"one of {list(VOLUME_EVERY)}"),
+                  ("overlap", p.overlap in OVERLAP, f"one of {list(OVERLAP)}"),
                   ("jitter", 0 <= p.jitter <= 1, "a number in [0, 1]"),
                   ("surface_band", p.surface_band >= 0, "a number >= 0 (cells)"),
                   ("kernels", p.kernels in KERNELS, f"one of {list(KERNELS)}")]
@@ -192,6 +194,7 @@ VOLUME_MODES = ("auto", "velocity", "position")
 # its density (one sample, with G2P's weights); rk2 = an RK2 path through it from the
 # particle's advected position (two samples; the path before 2026-12-17 evening)
 VOLUME_PATHS = ("start", "mid", "rk2")
+OVERLAP = ("auto", "on", "off")
 # position mode: the second solve every substep, or once a frame, on its last substep (the
 # excess of the frame's substeps taken out at once)
 VOLUME_EVERY = ("step", "frame")

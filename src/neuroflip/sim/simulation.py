@@ -11,7 +11,7 @@ from dataclasses import replace
 import numba
 import numpy as np
 
-from neuroflip.sim import boundary, levelset, particles, poisson, transfer
+from neuroflip.sim import boundary, levelset, overlap, particles, poisson, transfer
 from neuroflip.sim.errors import SimulationError
 from neuroflip.sim.grid import SOLID
 from neuroflip.sim.scene import SceneSpec, SimParams, build_initial_state, resolve_volume_mode
@@ -112,6 +112,8 @@ class Simulation:
         self._disp_valid = None
         self._volume_solver = None
         self._q_cells = None  # the FLUID cells the last potential was scattered to
+        self._pending_sweep = None  # sim.overlap: the level set's inside sweep, left for later
+        self._volume_started = None  # sim.overlap: the position solve's factor and first pass
         self.last_system = None
         self.snapshot_live = False  # keep copies of each system's live grids (benches)
         self.last_result = None
@@ -120,6 +122,22 @@ class Simulation:
         self.volume0 = self.volume()
 
     # ------------------------------------------------------------ helpers
+    def _overlap(self):
+        """sim.overlap: whether the step runs the level set's inside sweep beside the
+        position solve's factor and first pass (sim/overlap.py). auto: where numba runs
+        two threads (on more, each piece's own parallel loops win), on: any count; both
+        need the position correction, and a threading layer that takes parallel calls
+        inside a parallel region (omp, tbb; workqueue aborts on them)."""
+        mode = self.params.overlap
+        if mode == "off" or self.volume_mode != "position" or not self.params.volume_correction:
+            return False
+        if mode == "auto" and numba.get_num_threads() != 2:
+            return False
+        try:
+            return numba.threading_layer() in ("omp", "tbb")
+        except ValueError:  # (no parallel region has run yet)
+            return False
+
     @property
     def phi(self):
         """phi_hat (cells, negative inside the liquid) of the last step: the distances out
@@ -218,8 +236,13 @@ class Simulation:
     def _build_level_set(self):
         p = self.params
         if self.fast:  # phi already holds band outside the box (_update_box)
-            levelset.liquid_level_set_into(self._phi, self.density, self.lo, self.hi, p.band,
-                                           p.surface_fit, p.thin_sheets, sweep=self.phi_sweep)
+            # sim.overlap: the inside sweep waits for the assembled system, to run beside
+            # the position solve (the seeds, which the system reads, are written now)
+            defer = self.phi_sweep == "inside" and self._overlap()
+            pending = levelset.liquid_level_set_into(
+                self._phi, self.density, self.lo, self.hi, p.band, p.surface_fit,
+                p.thin_sheets, sweep=self.phi_sweep, defer=defer)
+            self._pending_sweep = pending if defer else None
             self._phi_pending = self.phi_sweep is not True
         else:
             self.phi = levelset.liquid_level_set(self.density, self.lo, self.hi, p.band,
@@ -355,6 +378,30 @@ class Simulation:
         operator). It changes positions only: no velocity carries it to later steps, so an
         inexact pressure solve cannot integrate it. None where nothing is to correct.
         On the FLUID faces only: ``_extrapolate_after_projection`` fills the rest."""
+        started, self._volume_started = self._volume_started, None
+        if started is not None:  # (sim.overlap: its factor and first pass are done)
+            q_sys, x, precon, total = started
+            q = self._volume_solver.finish(q_sys, x, precon, total)[0]
+        else:
+            prepared = self._volume_system(system)
+            if prepared is None:
+                return None
+            q_sys, x0 = prepared
+            q = self._volume_solver.solve(q_sys, x0).p
+        if self.params.volume_warm_start:  # (only the last scatter's cells are nonzero)
+            if self._q_cells is not None:
+                poisson.scatter_to_grid(np.zeros(self._q_cells.shape[0]), self._q_cells,
+                                        self._q_prev)
+            poisson.scatter_to_grid(q, q_sys.cells, self._q_prev)
+            self._q_cells = q_sys.cells
+        for a in range(3):  # (the box's faces: every reader lies inside it)
+            self._disp[a][boundary.box_slices(self.lo, self.hi, a)] = 0.0
+        poisson.apply_displacement_gradient(q_sys, q, *self._disp, self.open_mask)
+        return self._disp
+
+    def _volume_system(self, system):
+        """(the position solve's system, its initial guess), or None where the step has
+        no volume source to correct."""
         src = system.position_source
         if src.shape[0] == 0 or not np.any(src):
             return None
@@ -368,17 +415,22 @@ class Simulation:
         # sim.volume_warm_start: from the last step's potential (the source changes little
         # from step to step; a potential is a displacement's, no dt to rescale)
         x0 = q_sys.from_grid(self._q_prev) if self.params.volume_warm_start else None
-        q = self._volume_solver.solve(q_sys, x0).p
-        if self.params.volume_warm_start:  # (only the last scatter's cells are nonzero)
-            if self._q_cells is not None:
-                poisson.scatter_to_grid(np.zeros(self._q_cells.shape[0]), self._q_cells,
-                                        self._q_prev)
-            poisson.scatter_to_grid(q, q_sys.cells, self._q_prev)
-            self._q_cells = q_sys.cells
-        for a in range(3):  # (the box's faces: every reader lies inside it)
-            self._disp[a][boundary.box_slices(self.lo, self.hi, a)] = 0.0
-        poisson.apply_displacement_gradient(q_sys, q, *self._disp, self.open_mask)
-        return self._disp
+        return q_sys, x0
+
+    def _sweep_beside_volume_solve(self, pending, q_sys, x0):
+        """sim.overlap: the level set's pending inside sweep on one thread, the position
+        solve's MIC(0) factor and first PCG pass on the other (sim/overlap.py); then the
+        swept distances written. Returns what ``_volume_displacement`` finishes from."""
+        vs = self._volume_solver
+        x = np.zeros(q_sys.n) if x0 is None else np.array(x0, dtype=np.float64)
+        precon = np.empty(q_sys.n)
+        it = np.zeros(1, np.int64)
+        overlap.sweep_beside_pcg(*pending.arrays, pending.serial_cuts, pending.serial_block,
+                                 q_sys.nbr, q_sys.diag, -q_sys.d_hat, x, vs.tol, vs.max_iters,
+                                 precon, q_sys.label, q_sys.singular, q_sys.counts,
+                                 q_sys.has_singular, vs.tau, vs.sigma, it)
+        pending.finish(swept=True)
+        return q_sys, x, precon, int(it[0])
 
     def _extrapolate_after_projection(self, disp):
         """The projected velocity, and the displacement ``disp`` where the step has one,
@@ -476,6 +528,17 @@ class Simulation:
             # debug (sim.fluid_only: false): classical solvers iterate over every box cell
             embedded = poisson.embed_in_box(system) if (
                 not self.params.fluid_only and getattr(self.solver, "embeddable", True)) else None
+        pending, self._pending_sweep = self._pending_sweep, None
+        volume_due = self.params.volume_every == "step" or frame_end
+        if pending is not None:  # (sim.overlap: the inside sweep was left for here)
+            self._volume_started = None
+            q = self._volume_system(system) if volume_due else None
+            if q is None:
+                with self._timed("level_set"):
+                    pending.finish()
+            else:
+                with self._timed("volume"):  # the inside sweep beside the position solve
+                    self._volume_started = self._sweep_beside_volume_solve(pending, *q)
         with self._timed("solve"):
             result = self._solve(system, embedded)
         # the live grids are the step's own: stale once it goes on (a bench that keeps
@@ -484,8 +547,7 @@ class Simulation:
         with self._timed("project"):
             self._project(system, result)
         with self._timed("volume"):  # (sim.volume_every=frame: the frame's last substep)
-            disp = (self._volume_displacement(system)
-                    if self.params.volume_every == "step" or frame_end else None)
+            disp = self._volume_displacement(system) if volume_due else None
         with self._timed("project"):
             self._extrapolate_after_projection(disp)
         if self.fast:  # (the displacement in the same pass)

@@ -209,19 +209,27 @@ class PCGSolver(PressureSolver):
     def _solve(self, system, x0):
         x = np.zeros(system.n) if x0 is None else np.array(x0, dtype=np.float64)
         precon = mic0_factor(system.nbr, system.diag, self.tau, self.sigma)
-        b = -system.d_hat
-        total = 0
-        for _ in range(4):
-            it, _ = pcg_kernel(system.nbr, system.diag, b, x, self.tol, self.max_iters - total,
-                               precon, system.label, system.singular, system.counts,
-                               system.has_singular)
-            total += it
-            # the recurrence's residual drifts from the true one: judge by the true residual
-            # of DESIGN.md's system, and restart from x if it is not yet met
+        return self.finish(system, x, precon, self._pass(system, x, precon, 0))
+
+    def _pass(self, system, x, precon, total):
+        """One pcg_kernel pass from x (in place), within what is left of max_iters; returns
+        the iterations so far."""
+        it, _ = pcg_kernel(system.nbr, system.diag, -system.d_hat, x, self.tol,
+                           self.max_iters - total, precon, system.label, system.singular,
+                           system.counts, system.has_singular)
+        return total + it
+
+    def finish(self, system, x, precon, total, passes=1):
+        """After ``passes`` pcg_kernel passes (``total`` iterations) from x with the
+        factor ``precon``: the recurrence's residual drifts from the true one, so judge by
+        the true residual of DESIGN.md's system, and restart from x while it is not yet
+        met (four passes at most). Returns ``_solve``'s (p, iterations, residual, ok)."""
+        while True:
             res = system.relative_residual(x)
-            if res <= self.tol or total >= self.max_iters:
-                break
-        return x, total, res, res <= self.tol
+            if res <= self.tol or total >= self.max_iters or passes >= 4:
+                return x, total, res, res <= self.tol
+            total = self._pass(system, x, precon, total)
+            passes += 1
 
 
 # ---------------------------------------------------------------- stationary
