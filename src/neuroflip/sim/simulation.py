@@ -530,8 +530,8 @@ class Simulation:
                 not self.params.fluid_only and getattr(self.solver, "embeddable", True)) else None
         pending, self._pending_sweep = self._pending_sweep, None
         volume_due = self.params.volume_every == "step" or frame_end
+        self._volume_started = None  # (nothing a failed step began is carried on)
         if pending is not None:  # (sim.overlap: the inside sweep was left for here)
-            self._volume_started = None
             q = self._volume_system(system) if volume_due else None
             if q is None:
                 with self._timed("level_set"):
