@@ -16,7 +16,7 @@ split otherwise on one thread), within the position solve's tolerance of 0.1.
 
 from __future__ import annotations
 
-from numba import njit, prange
+from numba import get_num_threads, njit, prange, set_num_threads
 
 from neuroflip.sim.levelset import _sweep_pipelined
 from neuroflip.sim.solvers import mic0_factor, pcg_kernel
@@ -31,6 +31,14 @@ def sweep_beside_pcg(dist, state, dirty, rlo, rhi, band, cuts, block, nbr, diag,
     and one ``pcg_kernel`` pass on A x = b from x (in place); its iterations in
     it_out[0]."""
     for t in prange(2):
+        # each task on its own thread: a parallel kernel called inside runs on it alone
+        # (without this, numba's omp layer, which enables nesting, starts a team of two
+        # for each inner region: four threads spin on two cores, 2-28 ms a call where
+        # 1.5-3 ms is the work; a process whose torch had run a parallel op first did not
+        # see it). The count is the thread's own: put back, or the caller's later kernels
+        # run on one thread
+        n = get_num_threads()
+        set_num_threads(1)
         if t == 0:
             _sweep_pipelined(dist, state, dirty, rlo, rhi, band, cuts, block)
         else:
@@ -38,3 +46,4 @@ def sweep_beside_pcg(dist, state, dirty, rlo, rhi, band, cuts, block, nbr, diag,
             it, _ = pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular,
                                counts, use_mean)
             it_out[0] = it
+        set_num_threads(n)
