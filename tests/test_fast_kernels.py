@@ -555,11 +555,7 @@ def test_overlap_gives_the_same_frames(monkeypatch):
 
     def counted(*args):
         calls.append(1)
-        threads = numba.get_num_threads()
-        out = kernel(*args)
-        # its tasks run their kernels on one thread each; the caller's count is kept
-        assert numba.get_num_threads() == threads
-        return out
+        return kernel(*args)
 
     monkeypatch.setattr(simulation.overlap, "sweep_beside_pcg", counted)
     rows = {}

@@ -315,6 +315,23 @@ def _mark_seed_neighbours(state, dirty):
                     _mark_neighbours(dirty, i, j, k)
 
 
+@njit(inline="always", cache=True)
+def _sweep_block(dist, state, dirty, rlo, rhi, band, kcuts, block, d, b, chunk):
+    """Sweep d's updates over block b of ``block`` i-planes (in the sweep's i order) and
+    k-chunk ``chunk`` (in its k order) of ``_sweep_pipelined``."""
+    bx = state.shape[0]
+    T = kcuts.shape[0] - 1
+    si = 1 if d & 4 == 0 else -1
+    sj = 1 if d & 2 == 0 else -1
+    sk = 1 if d & 1 == 0 else -1
+    if si > 0:
+        ia, ib = b * block, min(bx, (b + 1) * block)
+    else:
+        ia, ib = bx - 1 - b * block, max(-1, bx - 1 - (b + 1) * block)
+    c = chunk if sk > 0 else np.int64(T - 1) - chunk
+    _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, kcuts[c], kcuts[c + 1], sk, band)
+
+
 @njit(parallel=True, cache=True)
 def _sweep_pipelined(dist, state, dirty, rlo, rhi, band, kcuts, block):
     """The eight sweeps; the k-range is cut into len(kcuts) - 1 chunks (one a thread),
@@ -324,21 +341,24 @@ def _sweep_pipelined(dist, state, dirty, rlo, rhi, band, kcuts, block):
     T = kcuts.shape[0] - 1
     nblk = (bx + block - 1) // block
     for d in range(8):
-        si = 1 if d & 4 == 0 else -1
-        sj = 1 if d & 2 == 0 else -1
-        sk = 1 if d & 1 == 0 else -1
         for stage in range(nblk + T - 1):
             for t in prange(T):
                 b = stage - t
                 if b < 0 or b >= nblk:
                     continue
-                if si > 0:
-                    ia, ib = b * block, min(bx, (b + 1) * block)
-                else:
-                    ia, ib = bx - 1 - b * block, max(-1, bx - 1 - (b + 1) * block)
-                chunk = np.int64(t) if sk > 0 else np.int64(T - 1) - np.int64(t)
-                _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, kcuts[chunk],
-                            kcuts[chunk + 1], sk, band)
+                _sweep_block(dist, state, dirty, rlo, rhi, band, kcuts, block, d, b,
+                             np.int64(t))
+
+
+@njit(cache=True)
+def sweep_serial(dist, state, dirty, rlo, rhi, band):
+    """The eight sweeps on the calling thread (``_sweep_pipelined`` with one chunk and one
+    block: the same updates in the same order), for a task of a parallel region
+    (sim/overlap.py), where a parallel loop would start a nested team of threads."""
+    cuts = np.array([0, state.shape[2]], np.int64)
+    for d in range(8):
+        _sweep_block(dist, state, dirty, rlo, rhi, band, cuts, state.shape[0], d, 0,
+                     np.int64(0))
 
 
 @njit(cache=True)
@@ -378,22 +398,25 @@ def _write_signed(phi, lo, ind, dist):
 
 class PendingSweep:
     """A band-limited sweep set up and not yet run (``signed_distance_box(defer=True)``):
-    phi already holds the seeds (and +-band elsewhere); ``finish`` runs the sweeps and
-    writes the swept distances, ``arrays`` are the sweep's own (a caller that runs it
-    beside other work: ``sim.overlap``)."""
+    phi already holds the seeds (and +-band elsewhere); ``finish`` runs the sweeps on
+    ``threads`` threads and writes the swept distances, ``arrays`` are the sweep's own (a
+    caller that runs it beside other work: ``sim.overlap``)."""
 
-    def __init__(self, dist, state, dirty, rlo, rhi, band, cuts, block, lo, ind, phi):
+    def __init__(self, dist, state, dirty, rlo, rhi, band, threads, lo, ind, phi):
         self.arrays = (dist, state, dirty, rlo, rhi, float(band))
-        self.cuts, self.block = cuts, block
-        self.serial_cuts = np.array([0, state.shape[2]], np.int64)
-        self.serial_block = state.shape[0]
+        self.threads = int(threads)
         self.lo, self.ind, self.phi = np.asarray(lo, np.int64), ind, phi
 
     def finish(self, swept=False):
         """Run the eight sweeps (unless ``swept``: someone ran them on ``arrays``), then
         write the distances into phi."""
         if not swept:
-            _sweep_pipelined(*self.arrays, self.cuts, self.block)
+            state = self.arrays[1]
+            if self.threads == 1 or state.size < SERIAL_SWEEP_CELLS:
+                sweep_serial(*self.arrays)  # (one chunk, one block)
+            else:
+                _sweep_pipelined(*self.arrays, _balanced_cuts(state, self.threads),
+                                 SWEEP_BLOCK)
         _write_signed(self.phi, self.lo, self.ind, self.arrays[0])
         return self.phi
 
@@ -433,11 +456,7 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=Tr
                 sweep == "inside")
     dirty = np.zeros(dist.shape, np.uint8)
     _mark_seed_neighbours(state, dirty)
-    if T == 1 or state.size < SERIAL_SWEEP_CELLS:  # one chunk, one block: the serial sweeps
-        cuts, block = np.array([0, shape[2]], np.int64), shape[0]
-    else:
-        cuts, block = _balanced_cuts(state, T), SWEEP_BLOCK
-    pending = PendingSweep(dist, state, dirty, rlo, rhi, band, cuts, block, lo, ind, phi)
+    pending = PendingSweep(dist, state, dirty, rlo, rhi, band, T, lo, ind, phi)
     if defer:
         _write_signed(phi, pending.lo, ind, dist)  # (the seeds, and +-band beyond them)
         return pending

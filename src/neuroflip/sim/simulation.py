@@ -425,10 +425,9 @@ class Simulation:
         x = np.zeros(q_sys.n) if x0 is None else np.array(x0, dtype=np.float64)
         precon = np.empty(q_sys.n)
         it = np.zeros(1, np.int64)
-        overlap.sweep_beside_pcg(*pending.arrays, pending.serial_cuts, pending.serial_block,
-                                 q_sys.nbr, q_sys.diag, -q_sys.d_hat, x, vs.tol, vs.max_iters,
-                                 precon, q_sys.label, q_sys.singular, q_sys.counts,
-                                 q_sys.has_singular, vs.tau, vs.sigma, it)
+        overlap.sweep_beside_pcg(*pending.arrays, q_sys.nbr, q_sys.diag, -q_sys.d_hat, x,
+                                 vs.tol, vs.max_iters, precon, q_sys.label, q_sys.singular,
+                                 q_sys.counts, q_sys.has_singular, vs.tau, vs.sigma, it)
         pending.finish(swept=True)
         return q_sys, x, precon, int(it[0])
 

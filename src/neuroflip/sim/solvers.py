@@ -115,16 +115,22 @@ def mic0_apply(nbr, precon, r, z, q):
         z[c] = t * precon[c]
 
 
+@njit(inline="always", cache=True)
+def _row_A(p, nbr, diag, c):
+    """(A p)[c] with A = -L (SPD)."""
+    s = diag[c] * p[c]
+    for d in range(6):
+        m = nbr[c, d]
+        if m >= 0:
+            s -= p[m]
+    return s
+
+
 @njit(parallel=True, cache=True)
 def _matvec_A(p, nbr, diag, out):
     """out = A p with A = -L (SPD)."""
     for c in prange(p.shape[0]):
-        s = diag[c] * p[c]
-        for d in range(6):
-            m = nbr[c, d]
-            if m >= 0:
-                s -= p[m]
-        out[c] = s
+        out[c] = _row_A(p, nbr, diag, c)
 
 
 @njit(parallel=True, cache=True)
@@ -147,22 +153,83 @@ def _xpby(x, beta, y):
         y[i] = x[i] + beta * y[i]
 
 
+# The same four on the calling thread alone, for ``pcg_kernel(serial=True)``: a task of
+# a parallel region (sim/overlap.py) that called the parallel ones would start a nested
+# team of threads for each (numba's omp layer enables nesting): more threads than cores,
+# spinning at every barrier.
 @njit(cache=True)
-def pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts, use_mean):
-    """Preconditioned CG on A x = b; returns (iterations, relative residual)."""
+def _matvec_A_serial(p, nbr, diag, out):
+    for c in range(p.shape[0]):
+        out[c] = _row_A(p, nbr, diag, c)
+
+
+@njit(cache=True)
+def _dot_serial(a, b):
+    s = 0.0
+    for i in range(a.shape[0]):
+        s += a[i] * b[i]
+    return s
+
+
+@njit(cache=True)
+def _axpy_serial(alpha, x, y):
+    for i in range(x.shape[0]):
+        y[i] += alpha * x[i]
+
+
+@njit(cache=True)
+def _xpby_serial(x, beta, y):
+    for i in range(x.shape[0]):
+        y[i] = x[i] + beta * y[i]
+
+
+@njit(inline="always", cache=True)
+def _mv(p, nbr, diag, out, serial):
+    if serial:
+        _matvec_A_serial(p, nbr, diag, out)
+    else:
+        _matvec_A(p, nbr, diag, out)
+
+
+@njit(inline="always", cache=True)
+def _dt(a, b, serial):
+    return _dot_serial(a, b) if serial else _dot(a, b)
+
+
+@njit(inline="always", cache=True)
+def _ax(alpha, x, y, serial):
+    if serial:
+        _axpy_serial(alpha, x, y)
+    else:
+        _axpy(alpha, x, y)
+
+
+@njit(inline="always", cache=True)
+def _xp(x, beta, y, serial):
+    if serial:
+        _xpby_serial(x, beta, y)
+    else:
+        _xpby(x, beta, y)
+
+
+@njit(cache=True)
+def pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts, use_mean,
+               serial=False):
+    """Preconditioned CG on A x = b; returns (iterations, relative residual). ``serial``:
+    its vector kernels on the calling thread only (the same sums, in one order)."""
     n = b.shape[0]
     r = np.empty(n)
-    _matvec_A(x, nbr, diag, r)
+    _mv(x, nbr, diag, r, serial)
     for i in range(n):
         r[i] = b[i] - r[i]
     if use_mean:
         project_out_mean(r, label, singular, counts)
-    bnorm = np.sqrt(_dot(b, b))
+    bnorm = np.sqrt(_dt(b, b, serial))
     if bnorm == 0.0:
         for i in range(n):
             x[i] = 0.0
         return 0, 0.0
-    res = np.sqrt(_dot(r, r)) / bnorm
+    res = np.sqrt(_dt(r, r, serial)) / bnorm
     if res <= tol:
         return 0, res
     z = np.empty(n)
@@ -171,25 +238,25 @@ def pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts,
     if use_mean:
         project_out_mean(z, label, singular, counts)
     s = z.copy()
-    rho = _dot(z, r)
+    rho = _dt(z, r, serial)
     it = 0
     while it < max_iters:
         it += 1
-        _matvec_A(s, nbr, diag, z)
-        sz = _dot(s, z)
+        _mv(s, nbr, diag, z, serial)
+        sz = _dt(s, z, serial)
         if sz <= 0.0:
             break
         alpha = rho / sz
-        _axpy(alpha, s, x)
-        _axpy(-alpha, z, r)
-        res = np.sqrt(_dot(r, r)) / bnorm
+        _ax(alpha, s, x, serial)
+        _ax(-alpha, z, r, serial)
+        res = np.sqrt(_dt(r, r, serial)) / bnorm
         if res <= tol:
             break
         mic0_apply(nbr, precon, r, z, q)
         if use_mean:
             project_out_mean(z, label, singular, counts)
-        rho_new = _dot(z, r)
-        _xpby(z, rho_new / rho, s)
+        rho_new = _dt(z, r, serial)
+        _xp(z, rho_new / rho, s, serial)
         rho = rho_new
     if use_mean:
         project_out_mean(x, label, singular, counts)
