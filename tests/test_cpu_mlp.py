@@ -70,3 +70,36 @@ def test_numba_engine_keeps_the_frames(compose_sim_cfg):
         assert a["solver_iters"] == b["solver_iters"]
         assert abs(a["volume_ratio"] - b["volume_ratio"]) < 1e-6
         assert abs(a["kinetic_energy"] - b["kinetic_energy"]) <= 1e-5 * a["kinetic_energy"]
+
+
+def test_dense_rows_give_the_same_bits_in_vectors_of_8_and_16():
+    """``simd.dense_relu_rows`` at 8 lanes (AVX2) and 16 (AVX-512: cpu_mlp takes the
+    wider where the CPU has it): each lane's sums are the same, so the same bits; and
+    relu(W a + b) to float32 round-off."""
+    from numba import njit
+
+    from neuroflip.sim.simd import dense_relu_rows
+
+    block = 64
+    kernels = {lanes: dense_relu_rows(3, block, lanes) for lanes in (8, 16)}
+
+    def harness(dense):
+        @njit
+        def run(W, bias, A, H, ni):
+            for o in range(0, W.shape[0], 3):
+                dense(W, bias, A, H, o, ni)
+        return run
+
+    rng = np.random.default_rng(3)
+    ni, nh = 21, 27
+    W = rng.standard_normal((nh, ni)).astype(np.float32)
+    bias = rng.standard_normal(nh).astype(np.float32)
+    A = rng.standard_normal((ni, block)).astype(np.float32)
+    out = {}
+    for lanes, dense in kernels.items():
+        H = np.full(nh * block, np.nan, np.float32)
+        harness(dense)(W, bias, A.reshape(-1), H, ni)
+        out[lanes] = H.reshape(nh, block)
+    assert np.array_equal(out[8], out[16])
+    want = np.maximum(W.astype(np.float64) @ A + bias[:, None], 0.0)
+    np.testing.assert_allclose(out[16], want, rtol=1e-5, atol=1e-5)

@@ -5,11 +5,13 @@ on the shipped network's 27-wide layers those passes over the (cells, 27) activa
 not the FLOPs, bound it (17-26% of the GEMM rate on this 2-core machine). Here each
 thread takes blocks of BLOCK cells and runs every layer on the block with its
 activations transposed, (width, BLOCK), in a few kB that stay in L1: a hidden layer's
-outputs are computed three at a time for the BLOCK cells, as vectors of 8 cells (AVX2),
-twelve independent multiply-add chains over the layer's inputs (``sim.simd``'s
-intrinsic: LLVM's vectoriser made one or two chains of the loop over one output, bound
-by the multiply-add's latency; 1.03-1.11 -> 0.65-0.68 ms for 19.2 k cells of the
-shipped network, the same numbers), the bias and the ReLU applied in registers. The
+outputs are computed three at a time for the BLOCK cells, as vectors of LANES cells (8,
+AVX2; 16 where the CPU has AVX-512), twelve independent multiply-add chains over the
+layer's inputs (``sim.simd``'s intrinsic: LLVM's vectoriser made one or two chains of
+the loop over one output, bound by the multiply-add's latency; 1.03-1.11 -> 0.65-0.68 ms
+for 19.2 k cells of the shipped network, the same numbers; 16 lanes: 0.29 -> 0.19 ms on
+an AVX-512 Zen 5, the same numbers again, since each lane does what it did in a vector
+of 8), the bias and the ReLU applied in registers. The
 widths are literal arguments, so a kernel is compiled, and cached, per network shape.
 The same weights and order of the sums as a plain loop, one fused multiply-add a term,
 so it agrees with torch's to float32 round-off (not bit for bit: MKL orders its sums its
@@ -26,16 +28,18 @@ import numpy as np
 import torch
 from numba import literally, njit, prange, types
 
-from neuroflip.sim.simd import dense_relu_rows
+from neuroflip.sim.simd import dense_relu_rows, float32_lanes
 
-BLOCK = 32  # cells a block: 4 AVX2 vectors a row (16 and 64 measured slower here)
+LANES = float32_lanes()  # float32 lanes of the CPU's vectors: 16 with AVX-512F, else 8
+BLOCK = 4 * LANES  # cells a block: 4 vectors a row (AVX2: 16 and 64 measured slower; AVX-512,
+# Zen 5: 64 0.19 ms, 32 0.21, 48 0.19, against 0.29 with 8 lanes)
 
 
-# a dense layer's outputs three (two, one) at a time, each as BLOCK // 8 vectors of eight
-# cells: 12 independent multiply-add chains for three rows (sim/simd.py)
-_DENSE3 = dense_relu_rows(3, BLOCK)
-_DENSE2 = dense_relu_rows(2, BLOCK)
-_DENSE1 = dense_relu_rows(1, BLOCK)
+# a dense layer's outputs three (two, one) at a time, each as 4 vectors of LANES cells:
+# 12 independent multiply-add chains for three rows (sim/simd.py)
+_DENSE3 = dense_relu_rows(3, BLOCK, LANES)
+_DENSE2 = dense_relu_rows(2, BLOCK, LANES)
+_DENSE1 = dense_relu_rows(1, BLOCK, LANES)
 
 
 @njit(inline="always", fastmath=True, cache=True)

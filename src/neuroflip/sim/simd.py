@@ -85,6 +85,17 @@ def splat_cells(typingctx, buf, b, di, dj, fx, fy, fz, scale):
 # ---------------------------------------------------------------- the MLP's dense layers
 
 
+def float32_lanes():
+    """float32 lanes of the widest vectors this CPU has that LLVM will compile for it: 16
+    with AVX-512F, else 8 (AVX2; elsewhere LLVM splits the vectors: the same numbers)."""
+    try:
+        from llvmlite import binding
+
+        return 16 if binding.get_host_cpu_features().get("avx512f", False) else 8
+    except Exception:  # (a build of llvmlite that cannot read the host's features)
+        return 8
+
+
 def _is_f32_c(arr, ndim):
     return (isinstance(arr, types.Array) and arr.ndim == ndim and arr.layout == "C"
             and arr.dtype == types.float32)
@@ -97,8 +108,9 @@ def dense_relu_rows(rows, block, lanes=8):
     of ``lanes`` cells accumulated over the ni inputs as bias + W[o, 0] A[0] + W[o, 1] A[1]
     + ..., one fused multiply-add each (the plain loop's order, as LLVM compiles it with
     fastmath: the same numbers). The rows x vectors accumulators are independent chains
-    (12 for rows 3, block 32: enough to hide the multiply-add's latency), which LLVM's
-    vectoriser does not make from the loop over one output."""
+    (12 for rows 3 and a block of four vectors: enough to hide the multiply-add's
+    latency), which LLVM's vectoriser does not make from the loop over one output. Each
+    lane's sums are the same for any ``lanes``."""
     if block % lanes:
         raise ValueError(f"block {block} is not a multiple of {lanes} lanes")
     nv = block // lanes
