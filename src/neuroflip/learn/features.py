@@ -252,11 +252,12 @@ LOCAL_PHI_COL = 13  # local input columns: 0-6 the residual / its rms, 7-12 O_1.
 
 
 @njit(inline="always", cache=True)
-def _solid_or_beyond(flags, a, b, e, lo, hi):
-    """O of cell (a, b, e): 1 where SOLID or beyond the crop [lo, hi), else 0."""
-    if a < lo[0] or a >= hi[0] or b < lo[1] or b >= hi[1] or e < lo[2] or e >= hi[2]:
+def _solid_or_beyond(flags, q, inside):
+    """O of the cell at flat offset q of ``flags``: 1 where SOLID or beyond the crop (not
+    ``inside``), else 0."""
+    if not inside:
         return np.float32(1.0)
-    return np.float32(1.0) if flags[a, b, e] == SOLID else np.float32(0.0)
+    return np.float32(1.0) if flags[q] == SOLID else np.float32(0.0)
 
 
 @njit(parallel=True, cache=True)
@@ -266,39 +267,47 @@ def _local_inputs_live(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scal
     cell and its six neighbours (+ floor), p0 p_prev at the cell, both in network units.
     pp is p_prev per FLUID cell (float32, as a frame record stores it); the residual is
     formed in float64 and rounded to float32, then scaled in float32 (residual_columns
-    then to_units, value for value)."""
+    then to_units, value for value). flags and phi (C-ordered grids) are read through
+    their flat views at unsigned offsets, as the particle kernels read theirs
+    (``interp.sample_flat``): numba checks every signed index for wraparound, which cost
+    this kernel 0.22 against 0.12 ms at R = 80 (the same values)."""
     n = cells.shape[0]
     for c in prange(n):
         r[c] = np.float32(_stencil_residual(pp, nbr, diag, d_hat, c)) * inv_scale
     l0, l1, l2, h0, h1, h2 = lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+    ny, nz = flags.shape[1], flags.shape[2]
+    ff, pf = flags.reshape(-1), phi.reshape(-1)
+    s0, s1, one = np.uint64(ny * nz), np.uint64(nz), np.uint64(1)
     for c in prange(n):
         i, j, k = np.int64(cells[c, 0]), np.int64(cells[c, 1]), np.int64(cells[c, 2])
+        q = np.uint64((i * ny + j) * nz + k)
         r0 = r[c]
         out[c, 0] = r0
         ss = r0 * r0
         for d in range(6):
             m = nbr[c, d]
-            rd = r[m] if m >= 0 else np.float32(0.0)
+            rd = r[np.uint64(m)] if m >= 0 else np.float32(0.0)
             out[c, 1 + d] = rd
             ss += rd * rd
-        # the six neighbours unrolled (a loop over d through _neighbour ran 2x slower)
-        out[c, 7] = _solid_or_beyond(flags, i - 1, j, k, lo, hi)
-        out[c, 8] = _solid_or_beyond(flags, i + 1, j, k, lo, hi)
-        out[c, 9] = _solid_or_beyond(flags, i, j - 1, k, lo, hi)
-        out[c, 10] = _solid_or_beyond(flags, i, j + 1, k, lo, hi)
-        out[c, 11] = _solid_or_beyond(flags, i, j, k - 1, lo, hi)
-        out[c, 12] = _solid_or_beyond(flags, i, j, k + 1, lo, hi)
-        f = LOCAL_PHI_COL + 1  # phi beyond the crop: the edge's, repeated
-        out[c, f] = phi[max(i - 1, l0), j, k]
-        out[c, f + 1] = phi[min(i + 1, h0 - 1), j, k]
-        out[c, f + 2] = phi[i, max(j - 1, l1), k]
-        out[c, f + 3] = phi[i, min(j + 1, h1 - 1), k]
-        out[c, f + 4] = phi[i, j, max(k - 1, l2)]
-        out[c, f + 5] = phi[i, j, min(k + 1, h2 - 1)]
+        # the six neighbours unrolled (a loop over d through _neighbour ran 2x slower); a
+        # cell of the crop is inside it, so only the coordinate that moves is checked
+        out[c, 7] = _solid_or_beyond(ff, q - s0, i > l0)
+        out[c, 8] = _solid_or_beyond(ff, q + s0, i + 1 < h0)
+        out[c, 9] = _solid_or_beyond(ff, q - s1, j > l1)
+        out[c, 10] = _solid_or_beyond(ff, q + s1, j + 1 < h1)
+        out[c, 11] = _solid_or_beyond(ff, q - one, k > l2)
+        out[c, 12] = _solid_or_beyond(ff, q + one, k + 1 < h2)
+        f = LOCAL_PHI_COL + 1  # phi beyond the crop: the edge's (the cell's own), repeated
+        out[c, f] = pf[q - s0] if i > l0 else pf[q]
+        out[c, f + 1] = pf[q + s0] if i + 1 < h0 else pf[q]
+        out[c, f + 2] = pf[q - s1] if j > l1 else pf[q]
+        out[c, f + 3] = pf[q + s1] if j + 1 < h1 else pf[q]
+        out[c, f + 4] = pf[q - one] if k > l2 else pf[q]
+        out[c, f + 5] = pf[q + one] if k + 1 < h2 else pf[q]
         sc = np.sqrt(ss / np.float32(7.0)) + floor
         for d in range(7):
             out[c, d] = out[c, d] / sc
-        out[c, LOCAL_PHI_COL] = phi[i, j, k]
+        out[c, LOCAL_PHI_COL] = pf[q]
         out[c, 20] = diag[c]
         lscale[c] = sc
         p0[c] = np.float32(pp[c]) * inv_scale
