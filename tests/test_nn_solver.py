@@ -426,3 +426,28 @@ def test_named_networks_the_package_carries(tmp_path, monkeypatch):
         NNSolver(checkpoint="local56")  # the file here, not the asset
     with pytest.raises(ConfigError, match="solver.checkpoint"):
         NNSolver(checkpoint="no_such_network")
+
+
+def test_inputs_inside_the_forward_kernel_give_the_same_pressure(compose_sim_cfg):
+    """solver.fused_forward (default, numba engine): the ``local`` inputs built block by
+    block inside the forward kernel (cpu_mlp._local_forward) give the two kernels'
+    pressure bit for bit, over one pass and two, and the same frames."""
+    cfg = compose_sim_cfg("scene=dam_obstacles", "resolution=16")
+    rows, kept = {}, {}
+    for fused in (True, False):
+        solver = NNSolver(warmup_frames=2, fused_forward=fused)
+        assert solver.fused_forward == fused and solver.engine == "numba"
+        sim = build_simulation(cfg, solver=solver)
+        sim.snapshot_live = True
+        rows[fused] = [sim.advance_frame() for _ in range(12)]
+        kept[fused] = sim
+        assert solver.last_timing["fused"] == fused
+    np.testing.assert_array_equal(kept[True].pos, kept[False].pos)
+    assert [r["kinetic_energy"] for r in rows[True]] == [r["kinetic_energy"] for r in rows[False]]
+    s = kept[False].last_system
+    s.frame = 10 ** 6
+    fused, two = NNSolver(), NNSolver(fused_forward=False)
+    for it in (1, 2):
+        fused.iterations = two.iterations = it
+        np.testing.assert_array_equal(fused.predict(s), two.predict(s))
+    assert not NNSolver(engine="torch").fused_forward  # (the numba engine's kernel)

@@ -12,6 +12,8 @@ iterations: 1        # forward passes per step, each reading the last one's pres
 chunk: 32768         # cells per forward block (keeps activations in cache)
 fused_inputs: true   # a model.target=local network reads its 21 inputs in one kernel; false: through
                      # the 36 beta2r features, to_units and local_inputs (the previous path, same values)
+fused_forward: true  # ...and, on the numba engine, builds them block by block inside the forward
+                     # kernel (no (n, 21) inputs written; false: the two kernels, the same numbers)
 engine: auto         # the forward pass: numba (one blocked kernel, fp32 on the CPU), torch, or auto (numba where it runs)
 precision: fp32      # bf16: the linear layers in bf16 where the CPU has it natively (AMX, AVX512-BF16)
 mass_fix: false      # each AIR-touching region's summed residual made zero after the forward pass:

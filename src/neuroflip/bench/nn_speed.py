@@ -77,7 +77,8 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
     pcg = PCGSolver(tol=float(cfg.solver.tol))
     out = {"peak_gflops": peak, "bf16_peak_gflops": peak16, "flops_per_cell": flops_per_cell,
            "precision": nn.precision, "cpu": cpu_model(), "native_bf16": native_bf16(),
-           "fused_inputs": bool(nn.fast), "engine": nn.engine, "resolutions": {},
+           "fused_inputs": bool(nn.fast), "fused_forward": bool(nn.fused_forward),
+           "engine": nn.engine, "resolutions": {},
            "targets": []}
     print(f"CPU: {out['cpu']} (native bf16: {'yes' if out['native_bf16'] else 'no'})")
     print(f"matmul rate here: fp32 {peak:.1f} GFLOP/s, bf16 {peak16:.1f} GFLOP/s; the MLP "
@@ -101,14 +102,23 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
             sys_.frame = 10 ** 6  # past the warm-up: the network answers
             ms_pcg, r = timed(lambda s_=sys_: pcg.solve(s_), int(cfg.peer_repeats))
             ms_nn, rn = timed(lambda s_=sys_: nn.solve(s_), int(cfg.peer_repeats))
+            ms_two = ms_nn
+            if nn.last_timing.get("fused"):  # the inputs built inside the forward kernel:
+                nn.fused_forward = False     # the breakdown from the two kernels (same numbers)
+                try:
+                    ms_two, _ = timed(lambda s_=sys_: nn.solve(s_), int(cfg.peer_repeats))
+                finally:
+                    nn.fused_forward = True
             tim = dict(nn.last_timing)
             res.append({"cells": sys_.n, "pcg_ms": ms_pcg, "pcg_iters": r.iterations,
-                        "nn_ms": ms_nn, "nn_residual": rn.residual,
+                        "nn_ms": ms_nn, "nn_two_kernels_ms": ms_two,
+                        "nn_residual": rn.residual,
                         "features_ns_per_cell": tim["features_ms"] * 1e6 / sys_.n,
                         "forward_ns_per_cell": tim["forward_ms"] * 1e6 / sys_.n})
         e = {"grid": list(sim.grid.shape), "systems": res,
              "pcg_ms": median([x["pcg_ms"] for x in res]),
              "nn_ms": median([x["nn_ms"] for x in res]),
+             "nn_two_kernels_ms": median([x["nn_two_kernels_ms"] for x in res]),
              "cells": int(median([x["cells"] for x in res])),
              "features_ns_per_cell": median([x["features_ns_per_cell"] for x in res]),
              "forward_ns_per_cell": median([x["forward_ns_per_cell"] for x in res])}
@@ -124,10 +134,13 @@ def bench_nn_speed(cfg: DictConfig, run_dir: Path) -> dict:
         out["resolutions"][str(R)] = e
         print(f"R={R:<4d} grid {e['grid']} FLUID cells {e['cells']:8d}: cold PCG {e['pcg_ms']:8.2f}"
               f" ms  NN {e['nn_ms']:8.2f} ms  -> {e['speedup']:.2f}x  |"
-              f" features {e['features_ns_per_cell']:.1f} ns/cell, forward "
+              + (f" inputs in the forward kernel (as two kernels {e['nn_two_kernels_ms']:.2f}"
+                 " ms:" if nn.fused_forward else "")
+              + f" features {e['features_ns_per_cell']:.1f} ns/cell, forward "
               f"{e['forward_ns_per_cell']:.1f} ns/cell = {rate:.0f} GFLOP/s = "
               f"{100 * e['forward_fraction_of_peak']:.1f}% of the fp32 rate, "
-              f"{100 * e['forward_fraction_of_bf16_peak']:.1f}% of the bf16 rate{bf16_note}; "
+              f"{100 * e['forward_fraction_of_bf16_peak']:.1f}% of the bf16 rate{bf16_note}"
+              + (")" if nn.fused_forward else "") + "; "
               f"at the full {nn.precision} rate the layers alone would be "
               f"{e['ceiling_speedup']:.2f}x cold PCG")
         if int(R) in SPEED_BOUNDS:

@@ -11,11 +11,18 @@ layer's inputs (``sim.simd``'s intrinsic: LLVM's vectoriser made one or two chai
 the loop over one output, bound by the multiply-add's latency; 1.03-1.11 -> 0.65-0.68 ms
 for 19.2 k cells of the shipped network, the same numbers; 16 lanes: 0.29 -> 0.19 ms on
 an AVX-512 Zen 5, the same numbers again, since each lane does what it did in a vector
-of 8), the bias and the ReLU applied in registers. The
-widths are literal arguments, so a kernel is compiled, and cached, per network shape.
-The same weights and order of the sums as a plain loop, one fused multiply-add a term,
-so it agrees with torch's to float32 round-off (not bit for bit: MKL orders its sums its
-own way).
+of 8), the bias and the ReLU applied in registers; the output layer is the same
+intrinsic without the ReLU. The widths are literal arguments, so a kernel is compiled,
+and cached, per network shape. The same weights and order of the sums as a plain loop,
+one fused multiply-add a term, so it agrees with torch's to float32 round-off (not bit
+for bit: MKL orders its sums its own way).
+
+``_local_forward`` is the loop's kernel for a ``local`` network (``solver.fused_forward``):
+each block's 21 inputs are built in its feature-major buffer (``features.local_cell``)
+and the pressure formed from the output, so the (n, 21) inputs are never written out
+and read back: 0.92 -> 0.70 ms at R = 80 and 5.09 -> 3.72 at 160 for features and
+forward (``neuroflip-bench task=nn_speed``, 2026-12-20, Zen 5), the same numbers bit for
+bit.
 
 It takes the networks this project trains (``PressureMLP``: equal hidden widths, ReLU
 between them, one linear output); ``supports`` says whether a folded network is one.
@@ -28,6 +35,7 @@ import numpy as np
 import torch
 from numba import literally, njit, prange, types
 
+from neuroflip.learn.features import local_cell, local_residual, pressure_from_local
 from neuroflip.sim.simd import dense_relu_rows, float32_lanes
 
 LANES = float32_lanes()  # float32 lanes of the CPU's vectors: 16 with AVX-512F, else 8
@@ -40,6 +48,7 @@ BLOCK = 4 * LANES  # cells a block: 4 vectors a row (AVX2: 16 and 64 measured sl
 _DENSE3 = dense_relu_rows(3, BLOCK, LANES)
 _DENSE2 = dense_relu_rows(2, BLOCK, LANES)
 _DENSE1 = dense_relu_rows(1, BLOCK, LANES)
+_LINEAR1 = dense_relu_rows(1, BLOCK, LANES, relu=False)  # the output layer
 
 
 @njit(inline="always", fastmath=True, cache=True)
@@ -58,37 +67,79 @@ def _dense_relu(W, bias, A, H, ni, nh):
             _DENSE1(W, bias, A, H, o, ni)
 
 
+@njit(inline="always", cache=True)
+def layers(W0, b0, Wh, bh, Wo, bo, A, H1, H2, out, ni, nh):
+    """The folded layers on one block of BLOCK cells held feature-major (A: flat (ni,
+    BLOCK)): ni -> nh (ReLU), Wh.shape[0] layers nh -> nh (ReLU), nh -> 1 (Wo (1, nh), bo
+    (1,)) into out (BLOCK,). H1, H2: (nh * BLOCK) scratch. Every layer is the dense
+    intrinsic's, so the numbers do not depend on the caller's fastmath flags."""
+    _dense_relu(W0, b0, A, H1, ni, nh)
+    L = Wh.shape[0]
+    for layer in range(L):
+        if layer % 2 == 0:
+            _dense_relu(Wh[layer], bh[layer], H1, H2, nh, nh)
+        else:
+            _dense_relu(Wh[layer], bh[layer], H2, H1, nh, nh)
+    _LINEAR1(Wo, bo, H2 if L % 2 == 1 else H1, out, 0, nh)
+
+
 @njit(parallel=True, fastmath=True, cache=True)
-def _forward(x, W0, b0, Wh, bh, wo, bo, out, T, ni, nh):
-    """out[c] = the MLP of x[c] (float32 (n, ni) -> (n,)): ni -> nh (ReLU), Wh.shape[0]
-    layers nh -> nh (ReLU), nh -> 1; T threads, each a contiguous range of blocks."""
+def _forward(x, W0, b0, Wh, bh, Wo, bo, out, T, ni, nh):
+    """out[c] = the MLP of x[c] (float32 (n, ni) -> (n,)): ``layers`` on T threads, each a
+    contiguous range of blocks."""
     literally(ni)
     literally(nh)
     n = x.shape[0]
     nblk = (n + BLOCK - 1) // BLOCK
-    L = Wh.shape[0]
     for t in prange(T):
         A = np.zeros(ni * BLOCK, np.float32)
         H1 = np.empty(nh * BLOCK, np.float32)
         H2 = np.empty(nh * BLOCK, np.float32)
+        h = np.empty(BLOCK, np.float32)
         for blk in range((t * nblk) // T, ((t + 1) * nblk) // T):
             c0 = blk * BLOCK
             m = min(BLOCK, n - c0)
             for b in range(m):  # (a last, short block's other columns: the last block's)
                 for i in range(ni):
                     A[i * BLOCK + b] = x[c0 + b, i]
-            _dense_relu(W0, b0, A, H1, ni, nh)
-            for layer in range(L):
-                if layer % 2 == 0:
-                    _dense_relu(Wh[layer], bh[layer], H1, H2, nh, nh)
-                else:
-                    _dense_relu(Wh[layer], bh[layer], H2, H1, nh, nh)
-            h = H2 if L % 2 == 1 else H1
+            layers(W0, b0, Wh, bh, Wo, bo, A, H1, H2, h, ni, nh)
             for b in range(m):
-                s = bo
-                for i in range(nh):
-                    s += wo[i] * h[i * BLOCK + b]
-                out[c0 + b] = s
+                out[c0 + b] = h[b]
+
+
+@njit(parallel=True, cache=True)
+def _local_forward(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale, floor, r,
+                   W0, b0, Wh, bh, Wo, bo, scale, out, T, ni, nh):
+    """out[c] = a ``local`` network's pressure at FLUID cell c (float64), its inputs
+    (``features.local_cell``, into each block's feature-major buffer) and layers
+    (``layers``) in one kernel: ``features._local_inputs_live``, then ``_forward``, then
+    ``features.local_pressure``, the same numbers (no fastmath here: the inputs' arithmetic
+    is ``_local_inputs_live``'s; the layers' is the intrinsic's either way), without the
+    (n, 21) inputs written out and read back."""
+    literally(ni)
+    literally(nh)
+    n = cells.shape[0]
+    for c in prange(n):
+        r[c] = local_residual(pp, nbr, diag, d_hat, inv_scale, c)
+    ny, nz = flags.shape[1], flags.shape[2]
+    ff, pf = flags.reshape(-1), phi.reshape(-1)
+    nblk = (n + BLOCK - 1) // BLOCK
+    for t in prange(T):
+        A = np.zeros(ni * BLOCK, np.float32)
+        H1 = np.empty(nh * BLOCK, np.float32)
+        H2 = np.empty(nh * BLOCK, np.float32)
+        h = np.empty(BLOCK, np.float32)
+        ls = np.empty(BLOCK, np.float32)
+        p0 = np.empty(BLOCK, np.float32)
+        for blk in range((t * nblk) // T, ((t + 1) * nblk) // T):
+            c0 = blk * BLOCK
+            m = min(BLOCK, n - c0)
+            for b in range(m):
+                ls[b], p0[b] = local_cell(c0 + b, cells, nbr, lo, hi, ff, pf, ny, nz, pp, diag,
+                                          r, inv_scale, floor, A, b, BLOCK)
+            layers(W0, b0, Wh, bh, Wo, bo, A, H1, H2, h, ni, nh)
+            for b in range(m):
+                out[c0 + b] = pressure_from_local(h[b], ls[b], p0[b], scale)
 
 
 def supports(layers) -> bool:
@@ -120,9 +171,10 @@ class CpuMLP:
                                        np.zeros((0, self.nh, self.nh), np.float32))
         self.bh = np.ascontiguousarray(np.stack([b for _, b in hidden]) if hidden else
                                        np.zeros((0, self.nh), np.float32))
-        self.wo = np.ascontiguousarray(f32[-1][0][0])
-        self.bo = np.float32(f32[-1][1][0])
-        self._entry = None  # the compiled kernel, once the first call has made it
+        self.Wo = np.ascontiguousarray(f32[-1][0].reshape(1, self.nh))
+        self.bo = np.ascontiguousarray(f32[-1][1].reshape(1))
+        self._entry = None  # the compiled kernels, once the first call has made them
+        self._local_entry = None
 
     def __call__(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
         if x.shape[1] != self.ni:
@@ -130,21 +182,39 @@ class CpuMLP:
         if not x.shape[0]:
             return out
         args = (np.ascontiguousarray(x, np.float32), self.W0, self.b0, self.Wh, self.bh,
-                self.wo, self.bo, out, int(numba.get_num_threads()), self.ni, self.nh)
+                self.Wo, self.bo, out, int(numba.get_num_threads()), self.ni, self.nh)
         if self._entry is not None:
             self._entry(*args)
             return out
         _forward(*args)  # compiles (or loads from the cache) the kernel for these widths
-        self._entry = _literal_entry(self.ni, self.nh)
+        self._entry = _literal_entry(_forward, self.ni, self.nh)
+        return out
+
+    def local_pressure(self, cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale,
+                       floor, r, scale, out):
+        """A ``local`` network's pressure (float64 (n,) into out) from the system's grids,
+        its inputs built inside the kernel (``_local_forward``; the arguments are
+        ``features.LocalInputs``')."""
+        if not cells.shape[0]:
+            return out
+        args = (cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale, floor, r,
+                self.W0, self.b0, self.Wh, self.bh, self.Wo, self.bo, float(scale), out,
+                int(numba.get_num_threads()), self.ni, self.nh)
+        if self._local_entry is not None:
+            self._local_entry(*args)
+            return out
+        _local_forward(*args)
+        self._local_entry = _literal_entry(_local_forward, self.ni, self.nh)
         return out
 
 
-def _literal_entry(ni, nh):
-    """The compiled ``_forward`` for literal widths (ni, nh), called without the dispatcher:
-    a literal argument sends every dispatcher call through type inference again (120 ms
-    a call here, against 2 ms of work). None if numba keeps its overloads otherwise."""
+def _literal_entry(kernel, ni, nh):
+    """The compiled ``kernel`` (whose last two arguments are the literal widths) for
+    widths (ni, nh), called without the dispatcher: a literal argument sends every
+    dispatcher call through type inference again (120 ms a call here, against 2 ms of
+    work). None if numba keeps its overloads otherwise."""
     want = (types.literal(ni), types.literal(nh))
-    for sig, cres in _forward.overloads.items():
+    for sig, cres in kernel.overloads.items():
         if tuple(sig[-2:]) == want:
             return cres.entry_point
     return None

@@ -260,6 +260,55 @@ def _solid_or_beyond(flags, q, inside):
     return np.float32(1.0) if flags[q] == SOLID else np.float32(0.0)
 
 
+@njit(inline="always", cache=True)
+def local_cell(c, cells, nbr, lo, hi, ff, pf, ny, nz, pp, diag, r, inv_scale, floor, dst,
+               base, stride):
+    """FLUID cell c's 21 ``local`` inputs into dst[base + column * stride] (a row of the
+    (n, 21) inputs, or a column of a feature-major block: ``cpu_mlp``'s fused kernel);
+    returns (lscale, p0). r: the residual of every cell (in network units); ff, pf: the
+    flat flags and phi of an (., ny, nz) grid, read at unsigned offsets (numba checks
+    every signed index for wraparound: 0.22 against 0.12 ms for the inputs at R = 80)."""
+    i, j, k = np.int64(cells[c, 0]), np.int64(cells[c, 1]), np.int64(cells[c, 2])
+    l0, l1, l2, h0, h1, h2 = lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+    s0, s1, one = np.uint64(ny * nz), np.uint64(nz), np.uint64(1)
+    q = np.uint64((i * ny + j) * nz + k)
+    r0 = r[c]
+    ss = r0 * r0
+    dst[base] = r0
+    for d in range(6):
+        m = nbr[c, d]
+        rd = r[np.uint64(m)] if m >= 0 else np.float32(0.0)
+        dst[base + (1 + d) * stride] = rd
+        ss += rd * rd
+    # the six neighbours unrolled (a loop over d through _neighbour ran 2x slower); a
+    # cell of the crop is inside it, so only the coordinate that moves is checked
+    dst[base + 7 * stride] = _solid_or_beyond(ff, q - s0, i > l0)
+    dst[base + 8 * stride] = _solid_or_beyond(ff, q + s0, i + 1 < h0)
+    dst[base + 9 * stride] = _solid_or_beyond(ff, q - s1, j > l1)
+    dst[base + 10 * stride] = _solid_or_beyond(ff, q + s1, j + 1 < h1)
+    dst[base + 11 * stride] = _solid_or_beyond(ff, q - one, k > l2)
+    dst[base + 12 * stride] = _solid_or_beyond(ff, q + one, k + 1 < h2)
+    f = base + (LOCAL_PHI_COL + 1) * stride  # phi beyond the crop: the edge's (the cell's)
+    dst[f] = pf[q - s0] if i > l0 else pf[q]
+    dst[f + stride] = pf[q + s0] if i + 1 < h0 else pf[q]
+    dst[f + 2 * stride] = pf[q - s1] if j > l1 else pf[q]
+    dst[f + 3 * stride] = pf[q + s1] if j + 1 < h1 else pf[q]
+    dst[f + 4 * stride] = pf[q - one] if k > l2 else pf[q]
+    dst[f + 5 * stride] = pf[q + one] if k + 1 < h2 else pf[q]
+    sc = np.sqrt(ss / np.float32(7.0)) + floor
+    for d in range(7):
+        dst[base + d * stride] = dst[base + d * stride] / sc
+    dst[base + LOCAL_PHI_COL * stride] = pf[q]
+    dst[base + 20 * stride] = diag[c]
+    return sc, np.float32(pp[c]) * inv_scale
+
+
+@njit(inline="always", cache=True)
+def local_residual(pp, nbr, diag, d_hat, inv_scale, c):
+    """The residual of p_prev at cell c in network units, as ``local_cell`` reads it."""
+    return np.float32(_stencil_residual(pp, nbr, diag, d_hat, c)) * inv_scale
+
+
 @njit(parallel=True, cache=True)
 def _local_inputs_live(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale, floor,
                        r, out, lscale, p0):
@@ -267,50 +316,23 @@ def _local_inputs_live(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scal
     cell and its six neighbours (+ floor), p0 p_prev at the cell, both in network units.
     pp is p_prev per FLUID cell (float32, as a frame record stores it); the residual is
     formed in float64 and rounded to float32, then scaled in float32 (residual_columns
-    then to_units, value for value). flags and phi (C-ordered grids) are read through
-    their flat views at unsigned offsets, as the particle kernels read theirs
-    (``interp.sample_flat``): numba checks every signed index for wraparound, which cost
-    this kernel 0.22 against 0.12 ms at R = 80 (the same values)."""
+    then to_units, value for value)."""
     n = cells.shape[0]
     for c in prange(n):
-        r[c] = np.float32(_stencil_residual(pp, nbr, diag, d_hat, c)) * inv_scale
-    l0, l1, l2, h0, h1, h2 = lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+        r[c] = local_residual(pp, nbr, diag, d_hat, inv_scale, c)
     ny, nz = flags.shape[1], flags.shape[2]
-    ff, pf = flags.reshape(-1), phi.reshape(-1)
-    s0, s1, one = np.uint64(ny * nz), np.uint64(nz), np.uint64(1)
+    ff, pf, of = flags.reshape(-1), phi.reshape(-1), out.reshape(-1)
+    w = out.shape[1]
     for c in prange(n):
-        i, j, k = np.int64(cells[c, 0]), np.int64(cells[c, 1]), np.int64(cells[c, 2])
-        q = np.uint64((i * ny + j) * nz + k)
-        r0 = r[c]
-        out[c, 0] = r0
-        ss = r0 * r0
-        for d in range(6):
-            m = nbr[c, d]
-            rd = r[np.uint64(m)] if m >= 0 else np.float32(0.0)
-            out[c, 1 + d] = rd
-            ss += rd * rd
-        # the six neighbours unrolled (a loop over d through _neighbour ran 2x slower); a
-        # cell of the crop is inside it, so only the coordinate that moves is checked
-        out[c, 7] = _solid_or_beyond(ff, q - s0, i > l0)
-        out[c, 8] = _solid_or_beyond(ff, q + s0, i + 1 < h0)
-        out[c, 9] = _solid_or_beyond(ff, q - s1, j > l1)
-        out[c, 10] = _solid_or_beyond(ff, q + s1, j + 1 < h1)
-        out[c, 11] = _solid_or_beyond(ff, q - one, k > l2)
-        out[c, 12] = _solid_or_beyond(ff, q + one, k + 1 < h2)
-        f = LOCAL_PHI_COL + 1  # phi beyond the crop: the edge's (the cell's own), repeated
-        out[c, f] = pf[q - s0] if i > l0 else pf[q]
-        out[c, f + 1] = pf[q + s0] if i + 1 < h0 else pf[q]
-        out[c, f + 2] = pf[q - s1] if j > l1 else pf[q]
-        out[c, f + 3] = pf[q + s1] if j + 1 < h1 else pf[q]
-        out[c, f + 4] = pf[q - one] if k > l2 else pf[q]
-        out[c, f + 5] = pf[q + one] if k + 1 < h2 else pf[q]
-        sc = np.sqrt(ss / np.float32(7.0)) + floor
-        for d in range(7):
-            out[c, d] = out[c, d] / sc
-        out[c, LOCAL_PHI_COL] = pf[q]
-        out[c, 20] = diag[c]
-        lscale[c] = sc
-        p0[c] = np.float32(pp[c]) * inv_scale
+        lscale[c], p0[c] = local_cell(c, cells, nbr, lo, hi, ff, pf, ny, nz, pp, diag, r,
+                                      inv_scale, floor, of, c * w, 1)
+
+
+@njit(inline="always", cache=True)
+def pressure_from_local(h, lscale, p0, scale):
+    """(h * lscale + p0) * scale in float64: the ``local`` network's pressure from its
+    layers' output h (network units; FoldedMLP's arithmetic, value for value)."""
+    return (np.float64(h) * np.float64(lscale) + np.float64(p0)) * scale
 
 
 @njit(parallel=True, cache=True)
@@ -318,7 +340,7 @@ def local_pressure(h, lscale, p0, scale, out):
     """out = (h * lscale + p0) * scale in float64: the ``local`` network's pressure from
     its layers' output h (network units; FoldedMLP's arithmetic, value for value)."""
     for c in prange(h.shape[0]):
-        out[c] = (np.float64(h[c]) * np.float64(lscale[c]) + np.float64(p0[c])) * scale
+        out[c] = pressure_from_local(h[c], lscale[c], p0[c], scale)
     return out
 
 
@@ -340,18 +362,31 @@ class LocalInputs:
             self.lscale = np.empty(m, np.float32)
             self.p0 = np.empty(m, np.float32)
 
-    def __call__(self, system, scale, p_prev=None):
-        """(inputs, lscale, p0) of a system's FLUID cells from its grids; ``p_prev`` (per
-        FLUID cell) in place of the step's previous pressure where given; ``scale`` the
-        network's unit (p_hat per unit)."""
+    def _args(self, system, scale, p_prev):
+        """The kernels' leading arguments, through the residual's buffer."""
         n = system.n
         self._room(n)
         g = system.live
         pp = system.from_grid(g["p_prev"]) if p_prev is None else p_prev
-        pp = np.asarray(pp, dtype=np.float32)
+        return (system.cells, system.nbr, system.lo, system.hi, g["flags"], g["phi"],
+                np.asarray(pp, dtype=np.float32), np.ascontiguousarray(system.diag, np.float64),
+                np.ascontiguousarray(system.d_hat, np.float64), np.float32(1.0 / scale),
+                self.floor, self.r[:n])
+
+    def __call__(self, system, scale, p_prev=None):
+        """(inputs, lscale, p0) of a system's FLUID cells from its grids; ``p_prev`` (per
+        FLUID cell) in place of the step's previous pressure where given; ``scale`` the
+        network's unit (p_hat per unit)."""
+        args = self._args(system, scale, p_prev)
+        n = system.n
         x, lscale, p0 = self.x[:n], self.lscale[:n], self.p0[:n]
-        _local_inputs_live(system.cells, system.nbr, system.lo, system.hi, g["flags"],
-                           g["phi"], pp, np.ascontiguousarray(system.diag, np.float64),
-                           np.ascontiguousarray(system.d_hat, np.float64),
-                           np.float32(1.0 / scale), self.floor, self.r[:n], x, lscale, p0)
+        _local_inputs_live(*args, x, lscale, p0)
         return x, lscale, p0
+
+    def pressure(self, system, scale, cpu, p_prev=None):
+        """The network's pressure (float64, per FLUID cell) with its inputs built block by
+        block inside ``cpu``'s forward kernel (a ``cpu_mlp.CpuMLP``): ``local_pressure``
+        of ``cpu`` on ``self(system, scale, p_prev)``, the same numbers, with no (n, 21)
+        inputs written or read back."""
+        return cpu.local_pressure(*self._args(system, scale, p_prev), float(scale),
+                                  np.empty(system.n))

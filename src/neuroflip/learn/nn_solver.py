@@ -92,7 +92,8 @@ class NNSolver(PressureSolver):
     def __init__(self, checkpoint=None, warmup_frames=8, device="cpu", threads=None,
                  max_residual=10.0, fallback="error", pcg_tol=1e-5, features=None,
                  warm_start=False, chunk=32768, precision="fp32", mass_fix=False,
-                 max_courant=None, iterations=1, fused_inputs=True, engine="auto"):
+                 max_courant=None, iterations=1, fused_inputs=True, engine="auto",
+                 fused_forward=True):
         path = resolve_checkpoint(checkpoint)
         if device.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError("solver.device", device, "cpu (no CUDA device is visible)")
@@ -152,6 +153,9 @@ class NNSolver(PressureSolver):
         # (learn/features.py: LocalInputs), not from the 36 beta2r features
         self.fast = bool(fused_inputs) and self.forward.local
         self._local = LocalInputs(LOCAL_FLOOR) if self.fast else None
+        # ...and, on the numba engine, builds them block by block inside the forward
+        # kernel (cpu_mlp._local_forward: the same pressure, no (n, 21) inputs written)
+        self.fused_forward = bool(fused_forward) and self.fast and self.forward.cpu is not None
         self.device = device
         self.checkpoint = str(path)
         if threads:
@@ -211,6 +215,9 @@ class NNSolver(PressureSolver):
         fast = self.fast and system.live is not None
         for _ in range(self.iterations):
             ta = time.perf_counter()
+            if fast and self.fused_forward:  # (inputs and layers in one kernel: all forward)
+                p = self._local.pressure(system, scale, self.forward.cpu, p)
+                continue
             if fast:
                 x, lscale, p0 = self._local(system, scale, p)
                 t_feat += time.perf_counter() - ta
@@ -227,7 +234,7 @@ class NNSolver(PressureSolver):
             system.conserve_volume(p, self.mass_fix)
         t2 = time.perf_counter()
         self.last_timing = {"features_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3,
-                            "cells": int(system.n)}
+                            "cells": int(system.n), "fused": fast and self.fused_forward}
         return p
 
     def _solve(self, system, x0):

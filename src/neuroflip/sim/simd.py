@@ -101,16 +101,16 @@ def _is_f32_c(arr, ndim):
             and arr.dtype == types.float32)
 
 
-def dense_relu_rows(rows, block, lanes=8):
-    """An intrinsic ``f(W, bias, A, H, o, ni)``: ``rows`` outputs o .. o + rows - 1 of a
-    dense layer with ReLU for ``block`` cells held feature-major (A: flat (ni, block), H:
-    flat (nh, block), W: (nh, ni), all float32), each output's ``block // lanes`` vectors
-    of ``lanes`` cells accumulated over the ni inputs as bias + W[o, 0] A[0] + W[o, 1] A[1]
-    + ..., one fused multiply-add each (the plain loop's order, as LLVM compiles it with
-    fastmath: the same numbers). The rows x vectors accumulators are independent chains
-    (12 for rows 3 and a block of four vectors: enough to hide the multiply-add's
-    latency), which LLVM's vectoriser does not make from the loop over one output. Each
-    lane's sums are the same for any ``lanes``."""
+def dense_relu_rows(rows, block, lanes=8, relu=True):
+    """An intrinsic ``f(W, bias, A, H, o, ni)``: ``rows`` outputs o .. o + rows - 1 of a dense
+    layer with ReLU (``relu`` False: linear, the output layer) for ``block`` cells held
+    feature-major (A: flat (ni, block), H: flat (nh, block), W: (nh, ni), all float32), each
+    output's ``block // lanes`` vectors of ``lanes`` cells accumulated over the ni inputs as
+    bias + W[o, 0] A[0] + W[o, 1] A[1] + ..., one fused multiply-add each (the plain loop's
+    order, as LLVM compiles it with fastmath: the same numbers). The rows x vectors
+    accumulators are independent chains (12 for rows 3 and a block of four vectors: enough
+    to hide the multiply-add's latency), which LLVM's vectoriser does not make from the loop
+    over one output. Each lane's sums are the same for any ``lanes``."""
     if block % lanes:
         raise ValueError(f"block {block} is not a multiple of {lanes} lanes")
     nv = block // lanes
@@ -182,8 +182,8 @@ def dense_relu_rows(rows, block, lanes=8):
             for r in range(rows):
                 for v in range(nv):
                     s = out[r * nv + v]
-                    # s if s > 0 else 0 (NaN gives 0, as the scalar loop's comparison)
-                    s = builder.select(builder.fcmp_ordered(">", s, zero), s, zero)
+                    if relu:  # s if s > 0 else 0 (NaN gives 0, as the scalar comparison)
+                        s = builder.select(builder.fcmp_ordered(">", s, zero), s, zero)
                     at = builder.add(builder.mul(rows_o[r], c(block)), c(v * lanes))
                     builder.store(s, builder.bitcast(builder.gep(Hd, [at]), vt.as_pointer()),
                                   align=4)
