@@ -28,10 +28,7 @@ from numba import njit, prange
 from neuroflip.sim.errors import ConfigError
 from neuroflip.sim.grid import AIR, FLUID, SOLID
 
-# neighbour slots: i-1, i+1, j-1, j+1, k-1, k+1
-_DI = np.array([-1, 1, 0, 0, 0, 0])
-_DJ = np.array([0, 0, -1, 1, 0, 0])
-_DK = np.array([0, 0, 0, 0, -1, 1])
+# neighbour slots: i-1, i+1, j-1, j+1, k-1, k+1 (``_step_along``)
 
 # The smallest theta of the ghost-fluid condition. theta -> 0 (the surface right at a
 # FLUID cell's centre) sends its row's coefficient 1/theta, and the face gradient
@@ -86,33 +83,59 @@ def _number_fluid_cells(flags, lo, hi, index):
     return cells
 
 
+@njit(inline="always", cache=True)
+def _step_along(d, i, j, k, nx, ny, nz, s0, s1, t0, t1):
+    """Neighbour d (i-1, i+1, j-1, j+1, k-1, k+1) of cell (i, j, k): whether it lies in
+    the grid, and its flat offset from the cell in the grid (strides s0, s1, 1) and in the
+    box (t0, t1, 1)."""
+    if d == 0:
+        return i > 0, -s0, -t0
+    if d == 1:
+        return i < nx - 1, s0, t0
+    if d == 2:
+        return j > 0, -s1, -t1
+    if d == 3:
+        return j < ny - 1, s1, t1
+    if d == 4:
+        return k > 0, np.int64(-1), np.int64(-1)
+    return k < nz - 1, np.int64(1), np.int64(1)
+
+
 @njit(parallel=True, cache=True)
 def _neighbours(flags, cells, index, lo, open_mask, nbr, diag, touches_air, phi, theta_min):
     """FLUID neighbours, diagonal and AIR contact of every FLUID cell. ``phi`` (phi_hat on
     the grid) gives the ghost-fluid coefficient of each AIR neighbour in the grid; an
-    empty phi is the cell-centred condition. Outside an open side is AIR at its centre."""
+    empty phi is the cell-centred condition. Outside an open side is AIR at its centre.
+    The grids are read through their flat views at unsigned offsets (numba checks every
+    signed index for wraparound: 3x slower here, the same values)."""
     nx, ny, nz = flags.shape
+    by, bz = index.shape[1], index.shape[2]
     ghost = phi.size > 0
+    ff, pf, xf = flags.reshape(-1), phi.reshape(-1), index.reshape(-1)
+    s0, s1, t0, t1 = np.int64(ny * nz), np.int64(nz), np.int64(by * bz), np.int64(bz)
     for c in prange(cells.shape[0]):
-        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        i, j, k = np.int64(cells[c, 0]), np.int64(cells[c, 1]), np.int64(cells[c, 2])
+        q = (i * ny + j) * nz + k
+        qb = ((i - lo[0]) * by + (j - lo[1])) * bz + (k - lo[2])
+        pc = pf[np.uint64(q)] if ghost else 0.0
         kc = 0.0
         air = False
         for d in range(6):
-            a, b, e = i + _DI[d], j + _DJ[d], k + _DK[d]
+            inside, dq, db = _step_along(d, i, j, k, nx, ny, nz, s0, s1, t0, t1)
             nbr[c, d] = -1
-            if a < 0 or a >= nx or b < 0 or b >= ny or e < 0 or e >= nz:
+            if not inside:
                 if open_mask[d]:  # outside an open side is AIR
                     kc += 1.0
                     air = True
                 continue
-            f = flags[a, b, e]
+            f = ff[np.uint64(q + dq)]
             if f == SOLID:
                 continue
             if f == FLUID:
                 kc += 1.0
-                nbr[c, d] = index[a - lo[0], b - lo[1], e - lo[2]]
+                nbr[c, d] = xf[np.uint64(qb + db)]
             else:
-                kc += 1.0 / ghost_theta(phi[i, j, k], phi[a, b, e], theta_min) if ghost \
+                kc += 1.0 / ghost_theta(pc, pf[np.uint64(q + dq)], theta_min) if ghost \
                     else 1.0
                 air = True
         diag[c] = kc
