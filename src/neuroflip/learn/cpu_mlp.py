@@ -83,6 +83,14 @@ def layers(W0, b0, Wh, bh, Wo, bo, A, H1, H2, out, ni, nh):
     _LINEAR1(Wo, bo, H2 if L % 2 == 1 else H1, out, 0, nh)
 
 
+@njit(inline="always", cache=True)
+def _block_buffers(ni, nh):
+    """A thread's (A, H1, H2, h) for ``layers``: the inputs (zeroed: a first, short
+    block's other columns), two hidden layers' and the output's, one block each."""
+    return (np.zeros(ni * BLOCK, np.float32), np.empty(nh * BLOCK, np.float32),
+            np.empty(nh * BLOCK, np.float32), np.empty(BLOCK, np.float32))
+
+
 @njit(parallel=True, fastmath=True, cache=True)
 def _forward(x, W0, b0, Wh, bh, Wo, bo, out, T, ni, nh):
     """out[c] = the MLP of x[c] (float32 (n, ni) -> (n,)): ``layers`` on T threads, each a
@@ -92,10 +100,7 @@ def _forward(x, W0, b0, Wh, bh, Wo, bo, out, T, ni, nh):
     n = x.shape[0]
     nblk = (n + BLOCK - 1) // BLOCK
     for t in prange(T):
-        A = np.zeros(ni * BLOCK, np.float32)
-        H1 = np.empty(nh * BLOCK, np.float32)
-        H2 = np.empty(nh * BLOCK, np.float32)
-        h = np.empty(BLOCK, np.float32)
+        A, H1, H2, h = _block_buffers(ni, nh)
         for blk in range((t * nblk) // T, ((t + 1) * nblk) // T):
             c0 = blk * BLOCK
             m = min(BLOCK, n - c0)
@@ -125,10 +130,7 @@ def _local_forward(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale, f
     ff, pf = flags.reshape(-1), phi.reshape(-1)
     nblk = (n + BLOCK - 1) // BLOCK
     for t in prange(T):
-        A = np.zeros(ni * BLOCK, np.float32)
-        H1 = np.empty(nh * BLOCK, np.float32)
-        H2 = np.empty(nh * BLOCK, np.float32)
-        h = np.empty(BLOCK, np.float32)
+        A, H1, H2, h = _block_buffers(ni, nh)
         ls = np.empty(BLOCK, np.float32)
         p0 = np.empty(BLOCK, np.float32)
         for blk in range((t * nblk) // T, ((t + 1) * nblk) // T):

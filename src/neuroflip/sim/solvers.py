@@ -197,19 +197,17 @@ def _dt(a, b, serial):
 
 
 @njit(inline="always", cache=True)
-def _ax(alpha, x, y, serial):
-    if serial:
-        _axpy_serial(alpha, x, y)
+def _update(a, x, y, serial, axpy):
+    """y += a x (``axpy``) or y = x + a y, on the calling thread alone where ``serial``."""
+    if axpy:
+        if serial:
+            _axpy_serial(a, x, y)
+        else:
+            _axpy(a, x, y)
+    elif serial:
+        _xpby_serial(x, a, y)
     else:
-        _axpy(alpha, x, y)
-
-
-@njit(inline="always", cache=True)
-def _xp(x, beta, y, serial):
-    if serial:
-        _xpby_serial(x, beta, y)
-    else:
-        _xpby(x, beta, y)
+        _xpby(x, a, y)
 
 
 @njit(cache=True)
@@ -247,8 +245,8 @@ def pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts,
         if sz <= 0.0:
             break
         alpha = rho / sz
-        _ax(alpha, s, x, serial)
-        _ax(-alpha, z, r, serial)
+        _update(alpha, s, x, serial, True)
+        _update(-alpha, z, r, serial, True)
         res = np.sqrt(_dt(r, r, serial)) / bnorm
         if res <= tol:
             break
@@ -256,7 +254,7 @@ def pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts,
         if use_mean:
             project_out_mean(z, label, singular, counts)
         rho_new = _dt(z, r, serial)
-        _xp(z, rho_new / rho, s, serial)
+        _update(rho_new / rho, z, s, serial, False)
         rho = rho_new
     if use_mean:
         project_out_mean(x, label, singular, counts)
