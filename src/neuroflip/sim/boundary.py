@@ -203,14 +203,15 @@ def _layer_range(flo, fhi, a, b, k0, k1):
 
 
 @njit(inline="always", cache=True)
-def _known(valid, vel, vel2, i, j, k, layer, s, s2, c):
-    """Face (i, j, k)'s share of a layer's mean: added where it was known before the
-    layer (marked 1..layer), in both fields (``vel2`` None: one field)."""
-    q = valid[i, j, k]
-    if q != 0 and q <= layer:
-        s += vel[i, j, k]
-        if vel2 is not None:
-            s2 += vel2[i, j, k]
+def _known(vf, wf, v2f, two, q, layer, s, s2, c):
+    """The face at flat offset q's share of a layer's mean: added where it was known
+    before the layer (marked 1..layer), in both fields (``two``; else wf alone); vf, wf,
+    v2f: the flat marks and fields."""
+    m = vf[q]
+    if m != 0 and m <= layer:
+        s += wf[q]
+        if two:
+            s2 += v2f[q]
         c += 1
     return s, s2, c
 
@@ -238,32 +239,42 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, finish
     nlo = np.full((ni + 2, nj + 2), k1, np.int64)
     nhi = np.full((ni + 2, nj + 2), k0 - 1, np.int64)
     _known_rows(valid, i0, i1, j0, j1, k0, k1, flo, fhi)
+    # the grids through their flat views at unsigned offsets (numba checks every signed
+    # index for wraparound: 10-15% of this kernel's time, the same values)
+    vf, wf = valid.reshape(-1), vel.reshape(-1)
+    if vel2 is None:  # (numba prunes the branch the argument's type rules out)
+        two, v2f = False, wf
+    else:
+        two, v2f = True, vel2.reshape(-1)
+    s0, s1, one = np.uint64(ny * nz), np.uint64(nz), np.uint64(1)
     for layer in range(1, layers + 1):
         for i in prange(i0, i1):
             for j in range(j0, j1):
                 a0, a1 = _layer_range(flo, fhi, i - i0, j - j0, k0, k1)
                 mlo, mhi = k1, k0 - 1
+                row = np.uint64((i * ny + j) * nz)
                 for k in range(a0, a1):
-                    if valid[i, j, k] != 0:
+                    q = row + np.uint64(k)
+                    if vf[q] != 0:
                         continue
                     s, s2, c = 0.0, 0.0, 0
                     if i > 0:
-                        s, s2, c = _known(valid, vel, vel2, i - 1, j, k, layer, s, s2, c)
+                        s, s2, c = _known(vf, wf, v2f, two, q - s0, layer, s, s2, c)
                     if i < nx - 1:
-                        s, s2, c = _known(valid, vel, vel2, i + 1, j, k, layer, s, s2, c)
+                        s, s2, c = _known(vf, wf, v2f, two, q + s0, layer, s, s2, c)
                     if j > 0:
-                        s, s2, c = _known(valid, vel, vel2, i, j - 1, k, layer, s, s2, c)
+                        s, s2, c = _known(vf, wf, v2f, two, q - s1, layer, s, s2, c)
                     if j < ny - 1:
-                        s, s2, c = _known(valid, vel, vel2, i, j + 1, k, layer, s, s2, c)
+                        s, s2, c = _known(vf, wf, v2f, two, q + s1, layer, s, s2, c)
                     if k > 0:
-                        s, s2, c = _known(valid, vel, vel2, i, j, k - 1, layer, s, s2, c)
+                        s, s2, c = _known(vf, wf, v2f, two, q - one, layer, s, s2, c)
                     if k < nz - 1:
-                        s, s2, c = _known(valid, vel, vel2, i, j, k + 1, layer, s, s2, c)
+                        s, s2, c = _known(vf, wf, v2f, two, q + one, layer, s, s2, c)
                     if c > 0:
-                        vel[i, j, k] = s / c
-                        if vel2 is not None:
-                            vel2[i, j, k] = s2 / c
-                        valid[i, j, k] = layer + 1
+                        wf[q] = s / c
+                        if two:
+                            v2f[q] = s2 / c
+                        vf[q] = layer + 1
                         mlo = min(mlo, k)
                         mhi = k
                 nlo[1 + i - i0, 1 + j - j0], nhi[1 + i - i0, 1 + j - j0] = mlo, mhi
@@ -276,13 +287,15 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, finish
         return
     for i in prange(i0, i1):
         for j in range(j0, j1):
+            row = np.uint64((i * ny + j) * nz)
             for k in range(k0, k1):
-                if valid[i, j, k] == 0:
-                    vel[i, j, k] = 0.0
-                    if vel2 is not None:
-                        vel2[i, j, k] = 0.0
+                q = row + np.uint64(k)
+                if vf[q] == 0:
+                    wf[q] = 0.0
+                    if two:
+                        v2f[q] = 0.0
                 else:
-                    valid[i, j, k] = 1
+                    vf[q] = 1
 
 
 def extrapolate_fast(vel, valid, axis, lo, hi, layers, vel2=None, finish=True):
