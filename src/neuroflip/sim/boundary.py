@@ -73,26 +73,30 @@ def enforce_solid_faces(vel, axis, flags, lo, hi, open_mask, has_obstacles, soli
 
 @njit(parallel=True, cache=True)
 def fluid_face_mask(valid, axis, flags, lo, hi):
-    """Faces with a FLUID cell on either side (the faces projection made divergence-free)."""
+    """Faces with a FLUID cell on either side (the faces projection made divergence-free).
+    The grids are read through their flat views at unsigned offsets (no wraparound
+    checks)."""
+    nx, ny, nz = flags.shape
     n = flags.shape[axis]
+    vy, vz = valid.shape[1], valid.shape[2]
     i1 = hi[0] + (1 if axis == 0 else 0)
     j1 = hi[1] + (1 if axis == 1 else 0)
     k1 = hi[2] + (1 if axis == 2 else 0)
+    ff, vf = flags.reshape(-1), valid.reshape(-1)
+    below = np.uint64(ny * nz if axis == 0 else (nz if axis == 1 else 1))
     for i in prange(lo[0], i1):
         for j in range(lo[1], j1):
+            row = np.uint64((i * ny + j) * nz)  # (the cell above the face, where idx < n)
+            vrow = np.uint64((i * vy + j) * vz)
             for k in range(lo[2], k1):
                 idx = i if axis == 0 else (j if axis == 1 else k)
+                q = row + np.uint64(k)
                 f = False
                 if idx > 0:
-                    if axis == 0:
-                        f = flags[i - 1, j, k] == FLUID
-                    elif axis == 1:
-                        f = flags[i, j - 1, k] == FLUID
-                    else:
-                        f = flags[i, j, k - 1] == FLUID
+                    f = ff[q - below] == FLUID
                 if idx < n and not f:
-                    f = flags[i, j, k] == FLUID
-                valid[i, j, k] = 1 if f else 0
+                    f = ff[q] == FLUID
+                vf[vrow + np.uint64(k)] = 1 if f else 0
 
 
 @njit(parallel=True, cache=True)
