@@ -183,14 +183,22 @@ class CpuMLP:
             raise ValueError(f"inputs of {x.shape[1]} columns for a network of {self.ni}")
         if not x.shape[0]:
             return out
-        args = (np.ascontiguousarray(x, np.float32), self.W0, self.b0, self.Wh, self.bh,
-                self.Wo, self.bo, out, int(numba.get_num_threads()), self.ni, self.nh)
-        if self._entry is not None:
-            self._entry(*args)
-            return out
-        _forward(*args)  # compiles (or loads from the cache) the kernel for these widths
-        self._entry = _literal_entry(_forward, self.ni, self.nh)
+        self._run(_forward, "_entry", (np.ascontiguousarray(x, np.float32), *self._weights(),
+                                       out, int(numba.get_num_threads()), self.ni, self.nh))
         return out
+
+    def _weights(self):
+        return self.W0, self.b0, self.Wh, self.bh, self.Wo, self.bo
+
+    def _run(self, kernel, slot, args):
+        """kernel(*args) through its compiled entry point, kept in attribute ``slot`` once
+        the first call has compiled (or loaded from the cache) it for these widths."""
+        entry = getattr(self, slot)
+        if entry is not None:
+            entry(*args)
+            return
+        kernel(*args)
+        setattr(self, slot, _literal_entry(kernel, self.ni, self.nh))
 
     def local_pressure(self, cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale,
                        floor, r, scale, out):
@@ -199,14 +207,10 @@ class CpuMLP:
         ``features.LocalInputs``')."""
         if not cells.shape[0]:
             return out
-        args = (cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale, floor, r,
-                self.W0, self.b0, self.Wh, self.bh, self.Wo, self.bo, float(scale), out,
-                int(numba.get_num_threads()), self.ni, self.nh)
-        if self._local_entry is not None:
-            self._local_entry(*args)
-            return out
-        _local_forward(*args)
-        self._local_entry = _literal_entry(_local_forward, self.ni, self.nh)
+        self._run(_local_forward, "_local_entry",
+                  (cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale, floor, r,
+                   *self._weights(), float(scale), out, int(numba.get_num_threads()),
+                   self.ni, self.nh))
         return out
 
 

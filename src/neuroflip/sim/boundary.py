@@ -76,7 +76,7 @@ def fluid_face_mask(valid, axis, flags, lo, hi):
     """Faces with a FLUID cell on either side (the faces projection made divergence-free).
     The grids are read through their flat views at unsigned offsets (no wraparound
     checks)."""
-    nx, ny, nz = flags.shape
+    ny, nz = flags.shape[1], flags.shape[2]
     n = flags.shape[axis]
     vy, vz = valid.shape[1], valid.shape[2]
     i1 = hi[0] + (1 if axis == 0 else 0)
