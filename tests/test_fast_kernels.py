@@ -81,6 +81,47 @@ def test_sorted_coloured_p2g_equals_reference():
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
 
 
+def test_sparse_reduction_writes_every_face_of_the_box_and_leaves_the_buffers_zero():
+    """The reductions skip the buffer rows no particle reached (``_splat_rows``): with
+    particles in a few blobs of a box smaller than the grid, some in its last cells, at
+    the walls, every field over the box is the reference's (the grids start full of
+    stale values), and the kept buffers are all zero again for the next splat."""
+    rng = np.random.default_rng(11)
+    shape, dx = (26, 14, 12), 0.05
+    lo, hi = np.array([1, 0, 2], np.int64), np.array([25, 14, 12], np.int64)
+    blobs = []
+    for centre, n in (((3.5, 2.0, 3.0), 900), ((20.0, 11.0, 9.0), 700), ((24.9, 13.9, 11.9), 300),
+                      ((12.0, 0.2, 6.0), 400)):
+        b = np.asarray(centre) + rng.normal(scale=1.2, size=(n, 3))
+        # (a cell's margin inside the box's inner sides, which a splat must not cross;
+        # up to the walls where the box reaches them)
+        blobs.append(np.clip(b, [lo[0] + 1, 0, lo[2] + 1], [hi[0] - 1, 14 - 1e-3, 12 - 1e-3]) * dx)
+    pos = np.concatenate(blobs)
+    vel = rng.standard_normal(pos.shape)
+    key = np.empty(len(pos), np.int64)
+    transfer.cell_keys(pos, dx, np.array(shape, np.int64), key)
+    start, order = transfer.cell_order(key, lo, hi)
+    bshape = hi - lo
+    rlo = np.empty((bshape[0] + 1, bshape[1] + 1), np.int64)
+    rhi = np.empty_like(rlo)
+    transfer._splat_rows(start, bshape, rlo, rhi)
+    assert 0.2 < np.mean(rhi <= rlo) < 0.95  # (rows are skipped, not all of them)
+    ref = _outputs(shape)
+    transfer.p2g_serial(pos, vel, dx, shape, lo, hi, ref)
+    bufs = transfer.SplatBuffers()
+    for _ in range(2):  # (the second call splats into the buffers the first one left)
+        new = [np.full_like(a, 7) for a in _outputs(shape)]
+        transfer.p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, new, buffers=bufs)
+        for a, b in zip(ref, new):
+            for axis in range(3):  # (the box's faces: ref is zero beyond them, new stale)
+                e = [0, 0, 0]
+                if a.shape[axis] > shape[axis]:
+                    e[axis] = 1
+                sl = tuple(slice(int(l), int(h) + x) for l, h, x in zip(lo, hi, e))
+            np.testing.assert_allclose(b[sl], a[sl], rtol=0, atol=1e-12)
+        assert all(not np.any(x) for x in bufs.arrays)
+
+
 def test_slab_chunks_are_two_slabs_wide():
     for bx in (1, 2, 3, 5, 17, 40):
         start = np.concatenate([[0], np.cumsum(np.random.default_rng(bx).integers(0, 50, bx * 6))])

@@ -360,12 +360,57 @@ def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu,
 
 
 @njit(parallel=True, cache=True)
-def _reduce_interleaved(buf, out, valid, lo):
-    """Face velocities (weighted means) and masks from an interleaved box buffer."""
+def _splat_rows(start, bshape, rlo, rhi):
+    """Where the splat can have written (``_splat_particle``): for every row (a, b) of the
+    box buffers (a <= bx, b <= by: the face grids' rows too), the k-range [rlo, rhi) of
+    entries that particles of the box cells (a - 1 .. a + 1, b - 1 .. b + 1) reach; rlo >= rhi
+    where none does. A particle of cell (i, j, k) splats its own cell and the ones beside it
+    (the faces along its axis: i and i + 1), so a buffer row's entries lie within one of
+    the k-extent of the particles in the 3 x 3 cell rows around it (one more for w's faces).
+    Every entry outside these ranges is zero after the splat: the reductions write the
+    grids' zeros there without reading the buffers."""
+    bx, by, bz = bshape[0], bshape[1], bshape[2]
+    kmin = np.empty((bx, by), np.int64)
+    kmax = np.empty((bx, by), np.int64)
+    for a in prange(bx):  # each cell row's first and last occupied cell (the sort's starts)
+        for b in range(by):
+            c = (a * by + b) * bz
+            lo, hi = bz, -1
+            if start[c + bz] > start[c]:
+                for k in range(bz):
+                    if start[c + k + 1] > start[c + k]:
+                        lo = k
+                        break
+                for k in range(bz - 1, -1, -1):
+                    if start[c + k + 1] > start[c + k]:
+                        hi = k
+                        break
+            kmin[a, b], kmax[a, b] = lo, hi
+    for a in prange(bx + 1):
+        for b in range(by + 1):
+            lo, hi = bz, -1
+            for a2 in range(max(a - 1, 0), min(a + 2, bx)):
+                for b2 in range(max(b - 1, 0), min(b + 2, by)):
+                    lo = min(lo, kmin[a2, b2])
+                    hi = max(hi, kmax[a2, b2])
+            rlo[a, b] = max(lo - 1, 0)
+            rhi[a, b] = hi + 2 if hi >= 0 else 0  # (the buffers' own ends clip it)
+
+
+@njit(parallel=True, cache=True)
+def _reduce_interleaved(buf, out, valid, lo, rlo, rhi):
+    """Face velocities (weighted means) and masks from an interleaved box buffer; where
+    ``_splat_rows`` says no particle reached, the zeros without reading the buffer."""
     bx, by, bz = buf.shape[0], buf.shape[1], buf.shape[2]
     for i in prange(bx):
         for j in range(by):
+            k0 = min(rlo[i, j], bz)
+            k1 = max(min(rhi[i, j], bz), k0)
             for k in range(bz):
+                if k < k0 or k >= k1:  # (the buffer is zero here: ww = 0 below)
+                    out[lo[0] + i, lo[1] + j, lo[2] + k] = 0.0
+                    valid[lo[0] + i, lo[1] + j, lo[2] + k] = 0
+                    continue
                 ww = buf[i, j, k, 0]
                 if ww > 1e-9:
                     out[lo[0] + i, lo[1] + j, lo[2] + k] = buf[i, j, k, 1] / ww
@@ -378,14 +423,21 @@ def _reduce_interleaved(buf, out, valid, lo):
 
 
 @njit(parallel=True, cache=True)
-def _copy_cells(dens, start, out_dens, out_cnt, lo):
+def _copy_cells(dens, start, out_dens, out_cnt, lo, rlo, rhi):
     """The volume fractions out of the box buffer (zeroing it) and each cell's particle
-    count from the sort's starts (``cell_order``: a particle's cell is its count's)."""
+    count from the sort's starts (``cell_order``: a particle's cell is its count's); where
+    ``_splat_rows`` says no particle reached, zeros without reading the buffer."""
     bx, by, bz = dens.shape
     for i in prange(bx):
         for j in range(by):
             c = (i * by + j) * bz
+            k0 = min(rlo[i, j], bz)
+            k1 = max(min(rhi[i, j], bz), k0)
             for k in range(bz):
+                if k < k0 or k >= k1:  # (no particle in this cell or beside it)
+                    out_dens[lo[0] + i, lo[1] + j, lo[2] + k] = 0.0
+                    out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = 0
+                    continue
                 out_dens[lo[0] + i, lo[1] + j, lo[2] + k] = dens[i, j, k]
                 out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = start[c + k + 1] - start[c + k]
                 dens[i, j, k] = 0.0
@@ -429,10 +481,13 @@ def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buf
                    np.asarray(shape, np.int64), lo, hi - lo, start, edges, bu.reshape(-1),
                    bv.reshape(-1), bw.reshape(-1), dens.reshape(-1), pmass, order is None)
     u, v, w, valid_u, valid_v, valid_w, density, count = out
-    _reduce_interleaved(bu, u, valid_u, lo)
-    _reduce_interleaved(bv, v, valid_v, lo)
-    _reduce_interleaved(bw, w, valid_w, lo)
-    _copy_cells(dens, start, density, count, lo)
+    rlo = np.empty((bx + 1, by + 1), np.int64)
+    rhi = np.empty((bx + 1, by + 1), np.int64)
+    _splat_rows(start, hi - lo, rlo, rhi)
+    _reduce_interleaved(bu, u, valid_u, lo, rlo, rhi)
+    _reduce_interleaved(bv, v, valid_v, lo, rlo, rhi)
+    _reduce_interleaved(bw, w, valid_w, lo, rlo, rhi)
+    _copy_cells(dens, start, density, count, lo, rlo, rhi)
 
 
 def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125, buffers=None):
