@@ -112,12 +112,9 @@ def test_sparse_reduction_writes_every_face_of_the_box_and_leaves_the_buffers_ze
     for _ in range(2):  # (the second call splats into the buffers the first one left)
         new = [np.full_like(a, 7) for a in _outputs(shape)]
         transfer.p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, new, buffers=bufs)
-        for a, b in zip(ref, new):
-            for axis in range(3):  # (the box's faces: ref is zero beyond them, new stale)
-                e = [0, 0, 0]
-                if a.shape[axis] > shape[axis]:
-                    e[axis] = 1
-                sl = tuple(slice(int(l), int(h) + x) for l, h, x in zip(lo, hi, e))
+        for a, b in zip(ref, new):  # (the box's faces: ref is zero beyond them, new stale)
+            e = [int(a.shape[d] > shape[d]) for d in range(3)]
+            sl = tuple(slice(int(l), int(h) + x) for l, h, x in zip(lo, hi, e))
             np.testing.assert_allclose(b[sl], a[sl], rtol=0, atol=1e-12)
         assert all(not np.any(x) for x in bufs.arrays)
 
@@ -159,6 +156,62 @@ def test_fused_g2p_advect_equals_g2p_then_advect():
     np.testing.assert_array_equal(key, want)
     np.testing.assert_allclose(bounds[:, 0].min(0), p3.min(0))
     np.testing.assert_allclose(bounds[:, 1].max(0), p3.max(0))
+
+
+def test_pieces_taken_from_a_counter_give_the_same_bits():
+    """``sched``: the fused G2P + advection cut into any number of pieces, taken by any
+    number of workers, and the splat's chunks taken by any number, give the same
+    particles, cells and bounds, and the same buffers, to the bit; and the counter hands
+    out every piece exactly once when the threads race for it."""
+    from neuroflip.sim.sched import fetch_add
+
+    @numba.njit(parallel=True)
+    def take_all(pieces, workers, seen):
+        taken = np.zeros(1, np.int64)
+        for _ in numba.prange(workers):
+            while True:
+                q = fetch_add(taken, 0, 1)
+                if q >= pieces:
+                    break
+                seen[q] += 1
+
+    seen = np.zeros(100_000, np.int64)
+    take_all(seen.shape[0], 2, seen)
+    assert np.all(seen == 1)
+    rng = np.random.default_rng(7)
+    shape, dx, dt = (12, 9, 7), 0.1, 0.02
+    pos, vel = _particles(rng, 5000, shape, dx)
+    u = [rng.standard_normal(s) for s in ((13, 9, 7), (12, 10, 7), (12, 9, 8))]
+    u_old = [a + 0.1 * rng.standard_normal(a.shape) for a in u]
+    extent = np.array(shape) * dx
+    open_mask = np.array([0, 1, 0, 0, 0, 0], np.uint8)
+    n = len(pos)
+    runs = []
+    for pieces, workers in ((1, 0), (2, 2), (16, 2), (37, 3), (16, 16)):
+        p, v = pos.copy(), vel.copy()
+        gone, key, bounds = np.zeros(n, np.bool_), np.empty(n, np.int64), np.empty((pieces, 2, 3))
+        particles.g2p_advect(p, v, *u, *u_old, dx, dt, 0.95, extent, open_mask, gone, key,
+                             np.array(shape, np.int64), bounds, None, None, None, 0, workers)
+        runs.append((p, v, gone, key, bounds[:, 0].min(0), bounds[:, 1].max(0)))
+    for run in runs[1:]:
+        for a, b in zip(runs[0], run):
+            np.testing.assert_array_equal(b, a)
+    lo, hi = np.zeros(3, np.int64), np.array(shape, np.int64)
+    key = np.empty(n, np.int64)
+    transfer.cell_keys(pos, dx, hi, key)
+    start, order = transfer.cell_order(key, lo, hi)
+    edges = transfer.slab_chunks(start, hi - lo, 16)
+    assert len(edges) > 3
+    outs = []
+    for workers in (1, 2, 5):
+        bu, bv, bw, dens = transfer.SplatBuffers().get(*shape)
+        transfer._splat_ordered(pos, vel, order, 1.0 / dx, hi, lo, hi - lo, start, edges,
+                                bu.reshape(-1), bv.reshape(-1), bw.reshape(-1), dens.reshape(-1),
+                                0.125, False, workers)
+        outs.append((bu, bv, bw, dens))
+    for out in outs[1:]:
+        for a, b in zip(outs[0], out):
+            np.testing.assert_array_equal(b, a)
 
 
 def test_g2p_advect_takes_the_displacement_in_its_pass():

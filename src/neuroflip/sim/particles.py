@@ -17,6 +17,7 @@ from neuroflip.sim.interp import (
     sample_velocity_flat,
     strides_u,
 )
+from neuroflip.sim.sched import fetch_add
 
 
 def seed_particles(liquid_mask_fn, solid, dx, rng, jitter=1.0, surface_band=0.0):
@@ -146,7 +147,7 @@ PATHS = {"start": 0, "rk2": 1, "mid": 2}
 
 @njit(parallel=True, cache=True)
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
-               gone, key, shape, bounds, du=None, dv=None, dw=None, path=0):
+               gone, key, shape, bounds, du=None, dv=None, dw=None, path=0, threads=0):
     """G2P (``transfer.flip_update``, the PIC/FLIP blend of ``transfer.g2p``) and then RK2
     advection (``advect``) in one pass over the particles: the first advection sample is
     the PIC value G2P already took. With face displacements (du, dv, dw: metres, the
@@ -158,9 +159,13 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     (``advect`` with them as its midpoint's grids: no sample more than without them).
     The same numbers as those passes one after the other.
     Also writes each particle's new cell (``interp.cell_key``) into ``key`` and the new
-    positions' per-thread (min, max) into bounds (T, 2, 3), for the next step's sort and
-    active box. The grids are read through their flat views (``interp.sample_flat``): the
-    same numbers as ``g2p`` then ``advect``."""
+    positions' (min, max) per piece into bounds (S, 2, 3), for the next step's sort and
+    active box: the particles are cut into S contiguous pieces, which the threads take
+    from a shared counter as they finish the last (``sched``: a busy core holds up only
+    the pieces it is running); ``threads``: the workers that take them (numba's thread
+    count, from the caller: a kernel calling ``numba.get_num_threads`` is not cached; 0,
+    one per piece). The grids are read through their flat views
+    (``interp.sample_flat``): the same numbers as ``g2p`` then ``advect``."""
     if du is None:  # (numba prunes the branch the argument's type rules out)
         displace = False
         df, dvf, dwf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
@@ -173,7 +178,9 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     inv_dx = 1.0 / dx
     eps = 1e-4 * dx
     r = flip_ratio
-    T = bounds.shape[0]
+    S = bounds.shape[0]
+    T = S if threads <= 0 else min(threads, S)
+    taken = np.zeros(1, np.int64)  # (the pieces handed out so far)
     n = pos.shape[0]
     nx, ny, nz = shape[0], shape[1], shape[2]
     uf, vf, wf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
@@ -183,41 +190,45 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     su0, su1 = strides_u(nx + 1, ny, nz)
     sv0, sv1 = strides_u(nx, ny + 1, nz)
     sw0, sw1 = strides_u(nx, ny, nz + 1)
-    for t in prange(T):
-        l0, l1, l2 = np.inf, np.inf, np.inf
-        h0, h1, h2 = -np.inf, -np.inf, -np.inf
-        for p in range((t * n) // T, ((t + 1) * n) // T):
-            x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
-            i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(x, y, z, inv_dx, nx,
-                                                                       ny, nz)
-            pu, ou = sample_pair_flat(uf, uof, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
-            pv, ov = sample_pair_flat(vf, vof, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
-            pw, ow = sample_pair_flat(wf, wof, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
-            if from_start:  # (sample_velocity's arithmetic, G2P's corners)
-                qa = sample_flat(df, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
-                qb = sample_flat(dvf, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
-                qc = sample_flat(dwf, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
-            else:
-                qa, qb, qc = 0.0, 0.0, 0.0
-            vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
-            vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
-            vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
-            # the RK2 midpoint step (as ``advect``)
-            a, b, c = sample_velocity_flat(mf, mvf, mwf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
-                                           z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
-            nxp, nyp, nzp = _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent,
-                                  open_mask)
-            if from_start and not gone[p]:  # (``displace``)
-                nxp, nyp, nzp = _move(pos, gone, p, nxp + qa, nyp + qb, nzp + qc, eps, extent,
+    for _ in prange(T):
+        while True:  # (each thread takes pieces until none are left)
+            piece = fetch_add(taken, 0, 1)
+            if piece >= S:
+                break
+            l0, l1, l2 = np.inf, np.inf, np.inf
+            h0, h1, h2 = -np.inf, -np.inf, -np.inf
+            for p in range((piece * n) // S, ((piece + 1) * n) // S):
+                x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
+                i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(x, y, z, inv_dx, nx,
+                                                                           ny, nz)
+                pu, ou = sample_pair_flat(uf, uof, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
+                pv, ov = sample_pair_flat(vf, vof, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
+                pw, ow = sample_pair_flat(wf, wof, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
+                if from_start:  # (sample_velocity's arithmetic, G2P's corners)
+                    qa = sample_flat(df, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
+                    qb = sample_flat(dvf, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
+                    qc = sample_flat(dwf, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
+                else:
+                    qa, qb, qc = 0.0, 0.0, 0.0
+                vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
+                vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
+                vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
+                # the RK2 midpoint step (as ``advect``)
+                a, b, c = sample_velocity_flat(mf, mvf, mwf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
+                                               z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
+                nxp, nyp, nzp = _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent,
                                       open_mask)
-            elif along and not gone[p]:  # (``advect``'s RK2 step, dt = 1)
-                tx, ty, tz = _rk2_target(df, dvf, dwf, nxp, nyp, nzp, 1.0, inv_dx, nx, ny, nz)
-                nxp, nyp, nzp = _move(pos, gone, p, tx, ty, tz, eps, extent, open_mask)
-            key[p] = cell_key(nxp, nyp, nzp, inv_dx, nx, ny, nz)
-            l0, l1, l2 = min(l0, nxp), min(l1, nyp), min(l2, nzp)
-            h0, h1, h2 = max(h0, nxp), max(h1, nyp), max(h2, nzp)
-        bounds[t, 0, 0], bounds[t, 0, 1], bounds[t, 0, 2] = l0, l1, l2
-        bounds[t, 1, 0], bounds[t, 1, 1], bounds[t, 1, 2] = h0, h1, h2
+                if from_start and not gone[p]:  # (``displace``)
+                    nxp, nyp, nzp = _move(pos, gone, p, nxp + qa, nyp + qb, nzp + qc, eps, extent,
+                                          open_mask)
+                elif along and not gone[p]:  # (``advect``'s RK2 step, dt = 1)
+                    tx, ty, tz = _rk2_target(df, dvf, dwf, nxp, nyp, nzp, 1.0, inv_dx, nx, ny, nz)
+                    nxp, nyp, nzp = _move(pos, gone, p, tx, ty, tz, eps, extent, open_mask)
+                key[p] = cell_key(nxp, nyp, nzp, inv_dx, nx, ny, nz)
+                l0, l1, l2 = min(l0, nxp), min(l1, nyp), min(l2, nzp)
+                h0, h1, h2 = max(h0, nxp), max(h1, nyp), max(h2, nzp)
+            bounds[piece, 0, 0], bounds[piece, 0, 1], bounds[piece, 0, 2] = l0, l1, l2
+            bounds[piece, 1, 0], bounds[piece, 1, 1], bounds[piece, 1, 2] = h0, h1, h2
 
 
 @njit(parallel=True, cache=True)

@@ -11,7 +11,7 @@ from dataclasses import replace
 import numba
 import numpy as np
 
-from neuroflip.sim import boundary, levelset, overlap, particles, poisson, transfer
+from neuroflip.sim import boundary, levelset, overlap, particles, poisson, sched, transfer
 from neuroflip.sim.errors import SimulationError
 from neuroflip.sim.grid import SOLID
 from neuroflip.sim.scene import SceneSpec, SimParams, build_initial_state, resolve_volume_mode
@@ -482,16 +482,16 @@ class Simulation:
         after both moves, where the reference path's rk2 ``_displace`` pushes after each)."""
         gone = np.zeros(self.pos.shape[0], np.bool_)
         T = numba.get_num_threads()
-        bounds = np.empty((T, 2, 3))
+        bounds = np.empty((sched.PIECES_PER_THREAD * T, 2, 3))
         if disp is None:
-            extra = ()
+            extra = (None, None, None, 0)
         else:
             if self.params.volume_path == "mid":
                 disp = self._velocity_plus_displacement(disp, dt)
             extra = (*disp, particles.PATHS[self.params.volume_path])
         particles.g2p_advect(self.pos, self.vel, *self.u, *u_old, self.dx, dt,
                              self.params.flip_ratio, self.extent, self.open_mask, gone,
-                             self._key, np.asarray(self.grid.shape, np.int64), bounds, *extra)
+                             self._key, np.asarray(self.grid.shape, np.int64), bounds, *extra, T)
         self._bounds = np.stack([bounds[:, 0].min(axis=0), bounds[:, 1].max(axis=0)])
         return gone
 
