@@ -128,14 +128,20 @@ def test_slab_chunks_are_two_slabs_wide():
             assert np.all(np.diff(edges) >= 2)
 
 
+def _flow(rng, n, shape, dx):
+    """Particles, face velocities before and after (u_old, u), the extent and an open
+    side (x+: particles may leave through it), for the G2P + advection tests."""
+    pos, vel = _particles(rng, n, shape, dx)
+    nx, ny, nz = shape
+    u = [rng.standard_normal(s) for s in ((nx + 1, ny, nz), (nx, ny + 1, nz), (nx, ny, nz + 1))]
+    u_old = [a + 0.1 * rng.standard_normal(a.shape) for a in u]
+    return pos, vel, u, u_old, np.array(shape) * dx, np.array([0, 1, 0, 0, 0, 0], np.uint8)
+
+
 def test_fused_g2p_advect_equals_g2p_then_advect():
     rng = np.random.default_rng(5)
     shape, dx, dt = (10, 8, 6), 0.1, 0.02
-    pos, vel = _particles(rng, 3000, shape, dx)
-    u = [rng.standard_normal(s) for s in ((11, 8, 6), (10, 9, 6), (10, 8, 7))]
-    u_old = [a + 0.1 * rng.standard_normal(a.shape) for a in u]
-    extent = np.array(shape) * dx
-    open_mask = np.array([0, 1, 0, 0, 0, 0], np.uint8)  # particles may leave through x+
+    pos, vel, u, u_old, extent, open_mask = _flow(rng, 3000, shape, dx)
     p1, v1 = pos.copy(), vel.copy()
     transfer.g2p(p1, v1, *u, *[a - b for a, b in zip(u, u_old)], dx, 0.95)
     gone1 = np.zeros(len(pos), np.bool_)
@@ -180,11 +186,7 @@ def test_pieces_taken_from_a_counter_give_the_same_bits():
     assert np.all(seen == 1)
     rng = np.random.default_rng(7)
     shape, dx, dt = (12, 9, 7), 0.1, 0.02
-    pos, vel = _particles(rng, 5000, shape, dx)
-    u = [rng.standard_normal(s) for s in ((13, 9, 7), (12, 10, 7), (12, 9, 8))]
-    u_old = [a + 0.1 * rng.standard_normal(a.shape) for a in u]
-    extent = np.array(shape) * dx
-    open_mask = np.array([0, 1, 0, 0, 0, 0], np.uint8)
+    pos, vel, u, u_old, extent, open_mask = _flow(rng, 5000, shape, dx)
     n = len(pos)
     runs = []
     for pieces, workers in ((1, 0), (2, 2), (16, 2), (37, 3), (16, 16)):
