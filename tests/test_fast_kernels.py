@@ -166,9 +166,8 @@ def test_fused_g2p_advect_equals_g2p_then_advect():
 
 def test_pieces_taken_from_a_counter_give_the_same_bits():
     """``sched``: the fused G2P + advection cut into any number of pieces, taken by any
-    number of workers, and the splat's chunks taken by any number, give the same
-    particles, cells and bounds, and the same buffers, to the bit; and the counter hands
-    out every piece exactly once when the threads race for it."""
+    number of workers, gives the same particles, cells and bounds to the bit; and the
+    counter hands out every piece exactly once when the threads race for it."""
     from neuroflip.sim.sched import fetch_add
 
     @numba.njit(parallel=True)
@@ -197,22 +196,6 @@ def test_pieces_taken_from_a_counter_give_the_same_bits():
         runs.append((p, v, gone, key, bounds[:, 0].min(0), bounds[:, 1].max(0)))
     for run in runs[1:]:
         for a, b in zip(runs[0], run):
-            np.testing.assert_array_equal(b, a)
-    lo, hi = np.zeros(3, np.int64), np.array(shape, np.int64)
-    key = np.empty(n, np.int64)
-    transfer.cell_keys(pos, dx, hi, key)
-    start, order = transfer.cell_order(key, lo, hi)
-    edges = transfer.slab_chunks(start, hi - lo, 16)
-    assert len(edges) > 3
-    outs = []
-    for workers in (1, 2, 5):
-        bu, bv, bw, dens = transfer.SplatBuffers().get(*shape)
-        transfer._splat_ordered(pos, vel, order, 1.0 / dx, hi, lo, hi - lo, start, edges,
-                                bu.reshape(-1), bv.reshape(-1), bw.reshape(-1), dens.reshape(-1),
-                                0.125, False, workers)
-        outs.append((bu, bv, bw, dens))
-    for out in outs[1:]:
-        for a, b in zip(outs[0], out):
             np.testing.assert_array_equal(b, a)
 
 

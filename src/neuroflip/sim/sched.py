@@ -1,17 +1,18 @@
-"""Dynamic self-scheduling for the particle kernels.
+"""Dynamic self-scheduling for the fused G2P + advection.
 
 Numba's ``prange`` splits its iterations among the threads up front (the omp layer
 ignores ``parallel_chunksize``: each thread still gets a fixed, contiguous block), so
 a parallel region lasts as long as its slowest thread. Where one core is busy with
-something else (another process, or a virtual machine's co-tenant taking its time) the
-other waits at the end of every region: G2P + advection at R = 80 took 13.2 ms a
-substep beside a busy process where it takes 5.5 ms alone. Here the work is cut into
-more pieces than threads, and each thread takes the next piece from a shared atomic
-counter until none are left (7.7 ms beside the same process). Each piece does the same
-arithmetic whichever thread runs it, so the results are the same bits.
+something else (another process, or a virtual machine's co-tenant taking its time),
+the other waits at the end of every region. Here the work is cut into more pieces than
+threads, and each thread takes the next piece from a shared atomic counter until none
+are left. At R = 80 beside a busy process, G2P + advection took 12.0 -> 9.4 and
+8.2 -> 7.2 ms a substep in two measurements, the same alone. Each piece does the same
+arithmetic whichever thread runs it, so the results are the same bits. (P2G's splat and
+the velocity extrapolation were tried the same way: no gain, and 20-30% slower
+respectively, so they keep their static split.)
 """
 
-from llvmlite import ir  # noqa: F401  (the intrinsic's codegen builds LLVM IR)
 from numba import types
 from numba.core.extending import intrinsic
 

@@ -20,7 +20,6 @@ import numpy as np
 from numba import njit, prange
 
 from neuroflip.sim.interp import base_frac, box_cell, cell_key, mac_bases, sample_velocity
-from neuroflip.sim.sched import fetch_add
 from neuroflip.sim.simd import splat_cells, splat_pairs
 
 
@@ -330,14 +329,10 @@ def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw,
 
 @njit(parallel=True, cache=True)
 def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu, bv, bw, dens,
-                   pmass, sorted_=False, threads=1):
+                   pmass, sorted_=False):
     """Splat the particles in ``order`` (``sorted_``: in storage order, no index array
-    read) chunk by chunk of x-slabs (``edges``), even chunks then odd ones, which the
-    threads take from a shared counter (``sched``; a chunk's sums are the same whichever
-    thread splats it, and no two chunks of a colour touch the same entry); bu/bv/bw: flat
-    interleaved face buffers of the box, dens: flat box cells; ``threads``: the workers
-    that take the chunks (numba's thread count: read by the caller, since the kernel would
-    not be cached with a call to ``numba.get_num_threads`` in it). Each particle's face
+    read) chunk by chunk of x-slabs (``edges``), even chunks then odd ones; bu/bv/bw: flat
+    interleaved face buffers of the box, dens: flat box cells. Each particle's face
     and centre indices and fractions are found once (``interp.mac_bases``) for its four
     splats."""
     nx, ny, nz = shape[0], shape[1], shape[2]
@@ -350,24 +345,18 @@ def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu,
     st = (np.uint64(2 * by * bz), np.uint64(2 * bz), np.uint64(2 * (by + 1) * bz),
           np.uint64(2 * bz), np.uint64(2 * by * (bz + 1)), np.uint64(2 * (bz + 1)),
           np.uint64(by * bz), np.uint64(bz))
-    taken = np.zeros(2, np.int64)  # (each colour's chunks handed out so far)
     for colour in range(2):
-        m = (nch - colour + 1) // 2
-        for _ in prange(max(1, min(threads, m))):
-            while True:  # (each thread takes the colour's chunks until none are left: sched)
-                c = fetch_add(taken, colour, 1)
-                if c >= m:
-                    break
-                ch = 2 * c + colour
-                q0, q1 = start[edges[ch] * plane], start[edges[ch + 1] * plane]
-                if sorted_:
-                    for p in range(q0, q1):
-                        _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu,
-                                        bv, bw, dens, pmass)
-                else:
-                    for q in range(q0, q1):
-                        _splat_particle(pos, vel, order[q], inv_dx, nx, ny, nz, o0, o1, o2,
-                                        st, bu, bv, bw, dens, pmass)
+        for c in prange((nch - colour + 1) // 2):
+            ch = 2 * c + colour
+            q0, q1 = start[edges[ch] * plane], start[edges[ch + 1] * plane]
+            if sorted_:
+                for p in range(q0, q1):
+                    _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv,
+                                    bw, dens, pmass)
+            else:
+                for q in range(q0, q1):
+                    _splat_particle(pos, vel, order[q], inv_dx, nx, ny, nz, o0, o1, o2, st,
+                                    bu, bv, bw, dens, pmass)
 
 
 @njit(parallel=True, cache=True)
@@ -490,8 +479,7 @@ def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buf
     edges = slab_chunks(start, hi - lo, 8 * numba.get_num_threads())
     _splat_ordered(pos, vel, _NO_ORDER if order is None else order, 1.0 / dx,
                    np.asarray(shape, np.int64), lo, hi - lo, start, edges, bu.reshape(-1),
-                   bv.reshape(-1), bw.reshape(-1), dens.reshape(-1), pmass, order is None,
-                   numba.get_num_threads())
+                   bv.reshape(-1), bw.reshape(-1), dens.reshape(-1), pmass, order is None)
     u, v, w, valid_u, valid_v, valid_w, density, count = out
     rlo = np.empty((bx + 1, by + 1), np.int64)
     rhi = np.empty((bx + 1, by + 1), np.int64)
