@@ -484,14 +484,15 @@ class Simulation:
         T = numba.get_num_threads()
         bounds = np.empty((sched.PIECES_PER_THREAD * T, 2, 3))
         if disp is None:
-            extra = (None, None, None, 0)
+            extra = ()
         else:
             if self.params.volume_path == "mid":
                 disp = self._velocity_plus_displacement(disp, dt)
             extra = (*disp, particles.PATHS[self.params.volume_path])
         particles.g2p_advect(self.pos, self.vel, *self.u, *u_old, self.dx, dt,
                              self.params.flip_ratio, self.extent, self.open_mask, gone,
-                             self._key, np.asarray(self.grid.shape, np.int64), bounds, *extra, T)
+                             self._key, np.asarray(self.grid.shape, np.int64), bounds, *extra,
+                             threads=T)
         self._bounds = np.stack([bounds[:, 0].min(axis=0), bounds[:, 1].max(axis=0)])
         return gone
 
