@@ -104,7 +104,7 @@ def test_sparse_reduction_writes_every_face_of_the_box_and_leaves_the_buffers_ze
     bshape = hi - lo
     rlo = np.empty((bshape[0] + 1, bshape[1] + 1), np.int64)
     rhi = np.empty_like(rlo)
-    transfer._splat_rows(start, bshape, rlo, rhi)
+    transfer._splat_rows(np.diff(start).astype(np.int32), bshape, rlo, rhi)
     assert 0.2 < np.mean(rhi <= rlo) < 0.95  # (rows are skipped, not all of them)
     ref = _outputs(shape)
     transfer.p2g_serial(pos, vel, dx, shape, lo, hi, ref)
@@ -117,6 +117,97 @@ def test_sparse_reduction_writes_every_face_of_the_box_and_leaves_the_buffers_ze
             sl = tuple(slice(int(l), int(h) + x) for l, h, x in zip(lo, hi, e))
             np.testing.assert_allclose(b[sl], a[sl], rtol=0, atol=1e-12)
         assert all(not np.any(x) for x in bufs.arrays)
+
+
+def _sorted_particles(rng, n, shape, dx, lo, hi):
+    """Particles gathered into cell order, their keys and starts."""
+    pos, vel = _particles(rng, n, shape, dx)
+    key = np.empty(n, np.int64)
+    transfer.cell_keys(pos, dx, np.array(shape, np.int64), key)
+    start, order = transfer.cell_order(key, lo, hi)
+    pos, vel = pos[order].copy(), vel[order].copy()
+    transfer.cell_keys(pos, dx, np.array(shape, np.int64), key)
+    return pos, vel, key, start
+
+
+def test_unsorted_p2g_in_the_last_sorts_chunks_equals_reference():
+    """Between sorts the fast path splats the particles in storage order, in the index
+    ranges of the last sort's chunks (``p2g_chunks``): after the particles have moved a
+    little, the fields are the reference's, and the kept buffers are zero again."""
+    rng = np.random.default_rng(5)
+    shape, dx = (40, 9, 11), 0.05
+    lo, hi = np.array([0, 0, 0], np.int64), np.array(shape, np.int64)
+    pos, vel, key, start = _sorted_particles(rng, 8000, shape, dx, lo, hi)
+    edges = transfer.slab_chunks(start, hi - lo, 16, width=4)
+    assert len(edges) > 5 and np.all(np.diff(edges) >= 4)
+    cuts = transfer.chunk_cuts(start, edges, hi - lo)
+    assert cuts[0] == 0 and cuts[-1] == len(pos)
+    # every particle moves up to a third of a cell: the storage order is no longer the
+    # cell order, the chunks still write apart
+    pos = np.clip(pos + rng.uniform(-dx / 3, dx / 3, pos.shape), 0, np.array(shape) * dx - 1e-9)
+    key2 = np.empty_like(key)
+    transfer.cell_keys(pos, dx, np.array(shape, np.int64), key2)
+    assert not np.all(np.diff(key2) >= 0)
+    ref = _outputs(shape)
+    transfer.p2g_serial(pos, vel, dx, shape, lo, hi, ref)
+    bufs = transfer.SplatBuffers()
+    for _ in range(2):
+        new = [np.full_like(a, 7) for a in _outputs(shape)]
+        assert transfer.p2g_chunks(pos, vel, key2, cuts, dx, shape, lo, hi, new, buffers=bufs)
+        for a, b in zip(ref, new):
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
+        assert all(not np.any(x) for x in bufs.arrays)
+    # one particle of the first chunk taken into the third one's slabs: the two even
+    # chunks would write one place, so nothing is written and the caller sorts again
+    far = pos.copy()
+    far[0, 0] = (edges[2] + 0.5) * dx
+    transfer.cell_keys(far, dx, np.array(shape, np.int64), key2)
+    new = [np.full_like(a, 7) for a in _outputs(shape)]
+    assert not transfer.p2g_chunks(far, vel, key2, cuts, dx, shape, lo, hi, new, buffers=bufs)
+    assert all(np.all(a == 7) for a in new)
+    # ranges that do not cover the particles (some were removed since the sort)
+    assert not transfer.p2g_chunks(pos[1:], vel[1:], key2[1:], cuts, dx, shape, lo, hi, new,
+                                   buffers=bufs)
+
+
+@pytest.mark.parametrize("gap,apart", [(2, False), (3, True)])
+def test_chunks_of_one_colour_write_apart_three_slabs_away(gap, apart):
+    """A particle of x-slab i writes slabs i - 1 .. i + 1 of the box buffers: chunks 0 and
+    2 (one colour) write apart when their particles lie three slabs apart, not two; the
+    odd chunk between may touch both."""
+    slabs = [(1, 4), (5, 6), (4 + gap, 9)]  # (the particles' slabs of chunks 0, 1, 2)
+    key, cuts = [], [0]
+    for a, b in slabs:
+        key += [int(i) << 42 for i in (a, b)]
+        cuts.append(len(key))
+    key, cuts = np.array(key, np.int64), np.array(cuts, np.int64)
+    assert transfer.chunks_apart(key, cuts, np.zeros(3, np.int64)) == apart
+    # and the box's offset is taken off the keys
+    assert transfer.chunks_apart(key + (np.int64(3) << 42), cuts, np.array([3, 0, 0])) == apart
+
+
+def test_a_particle_writes_its_slab_and_the_ones_beside_it_only():
+    """The footprint ``chunks_apart`` assumes: a particle anywhere in x-slab i writes
+    box-buffer slabs i - 1 .. i + 1 only (the walls' clamped ones included)."""
+    rng = np.random.default_rng(9)
+    shape, dx = (12, 5, 6), 0.1
+    lo, hi = np.zeros(3, np.int64), np.array(shape, np.int64)
+    bufs = transfer.SplatBuffers()
+    for x in [0.0, 0.02, 0.5, 0.98, 5.01, 5.5, 5.99, 11.0, 11.5, 12 - 1e-9]:
+        p = np.array([[x * dx, rng.uniform(0, 5 * dx), rng.uniform(0, 6 * dx)]])
+        v = np.ones((1, 3))
+        key = np.empty(1, np.int64)
+        transfer.cell_keys(p, dx, np.array(shape, np.int64), key)
+        i = int(key[0] >> 42)
+        bu, bv, bw, dens, cnt = bufs.get(*shape)
+        transfer._splat_ordered(p, v, transfer._NO_ORDER, 1 / dx, np.array(shape, np.int64),
+                                lo, hi, np.array([0, 1], np.int64), bu.reshape(-1),
+                                bv.reshape(-1), bw.reshape(-1), dens.reshape(-1),
+                                cnt.reshape(-1), 0.125, True)
+        for b in (bu, bv, bw, dens, cnt):
+            hit = np.nonzero(b.reshape(b.shape[0], -1).any(axis=1))[0]
+            assert hit.min() >= i - 1 and hit.max() <= i + 1, (x, i, hit)
+            b[...] = 0
 
 
 def test_slab_chunks_are_two_slabs_wide():

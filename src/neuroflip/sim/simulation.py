@@ -22,10 +22,15 @@ PARTICLE_STAGES = ("p2g", "g2p", "advect", "g2p_advect")
 
 RECORD_FIELDS = frozenset({"p_prev", "phi", "u_star", "u_prev"})
 
-# the fast path reorders the particle arrays by cell every this many steps (between
-# reorders particles move less than a cell a step, so the arrays stay nearly sorted and
-# P2G reads them through the sort's order)
+# the fast path gathers the particle arrays into cell order every this many steps, or
+# sooner where the particles have moved too far for the last order's chunks (between
+# sorts particles move less than a cell a step: the arrays stay nearly sorted, and P2G
+# splats them in storage order, in the index ranges of the last sort's chunks)
 REORDER_EVERY = 4
+# the least width, in x-slabs, of those chunks: two colours of chunks write apart while
+# the particles of two chunks of one colour stay three slabs apart, so chunks of four
+# slabs let the particles at their ends move a slab towards each other
+CHUNK_SLABS = 4
 
 
 def cell_centred_box(u, v, w, lo, hi, scale):
@@ -106,6 +111,8 @@ class Simulation:
         self._bounds = None
         self._spare = None
         self.reorder_every = REORDER_EVERY
+        self._cuts = None  # the particle ranges of the last sort's chunks (p2g_chunks)
+        self._since_sort = 0
         self._splat = transfer.SplatBuffers()
         self._u_old = None
         self._disp = None  # the position correction's face displacements and masks
@@ -209,12 +216,14 @@ class Simulation:
         if not self.fast:
             transfer.p2g(self.pos, self.vel, self.dx, self.grid.shape, self.lo, self.hi, out)
             return
-        start, order = transfer.cell_order(self._key, self.lo, self.hi)
-        if self.steps % self.reorder_every:  # through the order: the arrays stay nearly sorted
-            transfer.p2g_ordered(self.pos, self.vel, start, order, self.dx, self.grid.shape,
-                                 self.lo, self.hi, out, buffers=self._splat)
-            return
+        self._since_sort += 1
+        if (self._cuts is not None and self._since_sort < self.reorder_every
+                and transfer.p2g_chunks(self.pos, self.vel, self._key, self._cuts, self.dx,
+                                        self.grid.shape, self.lo, self.hi, out,
+                                        buffers=self._splat)):
+            return  # (no sort: the last one's chunks still write apart)
         # put the arrays in cell order, so that every particle loop reads the grid in order
+        start, order = transfer.cell_order(self._key, self.lo, self.hi)
         if self._spare is None or self._spare[0].shape != self.pos.shape:
             self._spare = (np.empty_like(self.pos), np.empty_like(self.vel),
                            np.empty_like(self._key))
@@ -224,8 +233,12 @@ class Simulation:
         transfer.gather_keys(self._key, order, key)
         self._spare = (self.pos, self.vel, self._key)
         self.pos, self.vel, self._key = pos, vel, key
+        bshape = self.hi - self.lo
+        edges = transfer.slab_chunks(start, bshape, 8 * numba.get_num_threads(), CHUNK_SLABS)
+        self._cuts = transfer.chunk_cuts(start, edges, bshape)
+        self._since_sort = 0
         transfer.p2g_sorted(self.pos, self.vel, start, self.dx, self.grid.shape, self.lo,
-                            self.hi, out, buffers=self._splat)
+                            self.hi, out, buffers=self._splat, edges=edges)
 
     def _mark_cells(self):
         if self.fast:

@@ -10,7 +10,11 @@ that a cell's particles are neighbours in memory and every stage that reads or w
 the grid through them touches memory in order. A particle splats into the cells and
 faces of its own cell and the ones beside it, so slabs of at least two cells along x
 whose particles are splatted in two colours (even slabs, then odd) never write the same
-place at once: one set of box buffers, no per-thread copies to sum. G2P
+place at once: one set of box buffers, no per-thread copies to sum. Between sorts
+(``p2g_chunks``) the particles are splatted in storage order, in the index ranges the
+last sort's chunks had, for as long as the particles of two chunks of one colour stay
+three slabs apart (``chunks_apart``, checked on their cells every step; where they do
+not, the caller sorts again): no sort and no index array on most steps. G2P
 samples u and u_old with the same weights (the FLIP update is u - u_old, linear in
 both), so no du grids are made (``particles.g2p_advect``).
 """
@@ -19,7 +23,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from neuroflip.sim.interp import base_frac, box_cell, cell_key, mac_bases, sample_velocity
+from neuroflip.sim.interp import KEY_BITS, base_frac, box_cell, cell_key, mac_bases, sample_velocity
 from neuroflip.sim.simd import splat_cells, splat_pairs
 
 
@@ -287,7 +291,7 @@ def cell_order(key, lo, hi):
 
 
 @njit(cache=True)
-def _slab_edges(start, bx, plane, parts):
+def _slab_edges(start, bx, plane, parts, width):
     """``slab_chunks``' loop (the particles of x-slab i: start[(i + 1) plane] - start[i plane])."""
     edges = np.empty(bx + 2, np.int64)
     edges[0] = 0
@@ -297,7 +301,7 @@ def _slab_edges(start, bx, plane, parts):
     for i in range(bx):
         if plane:
             acc += start[(i + 1) * plane] - start[i * plane]
-        if acc >= target and i + 1 - edges[m - 1] >= 2 and bx - (i + 1) >= 2:
+        if acc >= target and i + 1 - edges[m - 1] >= width and bx - (i + 1) >= width:
             edges[m] = i + 1
             m += 1
             acc = 0
@@ -305,16 +309,64 @@ def _slab_edges(start, bx, plane, parts):
     return edges[:m + 1].copy()
 
 
-def slab_chunks(start, bshape, parts):
-    """Cut the box's x-slabs into chunks of >= 2 slabs holding about n / parts particles
-    each: (edges of the chunks in slabs, as an int64 array)."""
-    return _slab_edges(start, int(bshape[0]), int(bshape[1] * bshape[2]), int(parts))
+def slab_chunks(start, bshape, parts, width=2):
+    """Cut the box's x-slabs into chunks of >= ``width`` (>= 2) slabs holding about
+    n / parts particles each: (edges of the chunks in slabs, as an int64 array)."""
+    return _slab_edges(start, int(bshape[0]), int(bshape[1] * bshape[2]), int(parts),
+                       max(2, int(width)))
+
+
+def chunk_cuts(start, edges, bshape):
+    """The particle (or order) index where each chunk of x-slabs (``slab_chunks``' edges)
+    begins, and the count at the end: the chunks as ranges of the cell order."""
+    return start[edges * int(bshape[1] * bshape[2])]
+
+
+@njit(parallel=True, cache=True)
+def _chunk_slabs(key, cuts, lo0, out):
+    """Each chunk's (first, last) box x-slab of its particles' cells (``cell_key``);
+    (1, 0) for an empty chunk."""
+    for c in prange(cuts.shape[0] - 1):
+        a, b = np.int64(1) << 62, np.int64(-1)
+        for p in range(cuts[c], cuts[c + 1]):
+            i = (key[p] >> (2 * KEY_BITS)) - lo0
+            a = min(a, i)
+            b = max(b, i)
+        out[c, 0], out[c, 1] = (a, b) if b >= 0 else (1, 0)
+
+
+@njit(cache=True)
+def _apart(slabs):
+    """Whether the chunks of each colour (even ones, odd ones) write apart: a particle of
+    slab i writes slabs i - 1 .. i + 1 of the box buffers, so two chunks of a colour need
+    three slabs between their particles' (a chunk of slabs [a, b] writes [a - 1, b + 1])."""
+    m = slabs.shape[0]
+    for c in range(m):
+        if slabs[c, 1] < slabs[c, 0]:
+            continue
+        for c2 in range(c + 2, m, 2):
+            if slabs[c2, 1] < slabs[c2, 0]:
+                continue
+            if slabs[c2, 0] - slabs[c, 1] < 3 and slabs[c, 0] - slabs[c2, 1] < 3:
+                return False
+    return True
+
+
+def chunks_apart(key, cuts, lo):
+    """Whether the particle ranges ``cuts`` (``chunk_cuts`` of an earlier cell order) can
+    still be splatted in two colours, even ranges then odd ones, with no two threads
+    writing one place: the particles have moved since the ranges were cut, and the
+    test is on the cells they are in now (``key``)."""
+    slabs = np.empty((cuts.shape[0] - 1, 2), np.int64)
+    _chunk_slabs(key, cuts, np.int64(lo[0]), slabs)
+    return bool(_apart(slabs))
 
 
 @njit(inline="always", cache=True)
-def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw, dens, pmass):
-    """One particle's four splats (``_splat_ordered``); st: the buffers' element strides
-    (u0, u1, v0, v1, w0, w1, c0, c1). (The occupancy count is the sort's: ``_copy_cells``.)"""
+def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw, dens, cnt,
+                    pmass):
+    """One particle's four splats and its count in its own cell (``_splat_ordered``); st:
+    the buffers' element strides (u0, u1, v0, v1, w0, w1, c0, c1)."""
     su0, su1, sv0, sv1, sw0, sw1, sc0, sc1 = st
     two = np.uint64(2)
     i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(
@@ -325,21 +377,21 @@ def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw,
     splat_pairs(bw, ci * sw0 + cj * sw1 + two * k, sw0, sw1, cfx, cfy, fz, vel[p, 2])
     # the cell-centred volume fraction (the level set's source)
     splat_cells(dens, ci * sc0 + cj * sc1 + ck, sc0, sc1, cfx, cfy, cfz, pmass)
+    cnt[i * sc0 + j * sc1 + k] += 1  # (the face indices are the particle's cell's: cell_key)
 
 
 @njit(parallel=True, cache=True)
-def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu, bv, bw, dens,
+def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, cuts, bu, bv, bw, dens, cnt,
                    pmass, sorted_=False):
     """Splat the particles in ``order`` (``sorted_``: in storage order, no index array
-    read) chunk by chunk of x-slabs (``edges``), even chunks then odd ones; bu/bv/bw: flat
-    interleaved face buffers of the box, dens: flat box cells. Each particle's face
-    and centre indices and fractions are found once (``interp.mac_bases``) for its four
-    splats."""
+    read) chunk by chunk (chunk c: positions cuts[c] .. cuts[c + 1] - 1 of the order),
+    even chunks then odd ones; bu/bv/bw: flat interleaved face buffers of the box, dens:
+    flat box cells, cnt: each box cell's particle count. Each particle's face and centre
+    indices and fractions are found once (``interp.mac_bases``) for its four splats."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     o0, o1, o2 = np.uint64(lo[0]), np.uint64(lo[1]), np.uint64(lo[2])
     by, bz = bshape[1], bshape[2]
-    plane = by * bz
-    nch = edges.shape[0] - 1
+    nch = cuts.shape[0] - 1
     # element strides of the box buffers: u (bx+1, by, bz, 2), v (bx, by+1, bz, 2),
     # w (bx, by, bz+1, 2), cells (bx, by, bz)
     st = (np.uint64(2 * by * bz), np.uint64(2 * bz), np.uint64(2 * (by + 1) * bz),
@@ -348,41 +400,42 @@ def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, start, edges, bu,
     for colour in range(2):
         for c in prange((nch - colour + 1) // 2):
             ch = 2 * c + colour
-            q0, q1 = start[edges[ch] * plane], start[edges[ch + 1] * plane]
+            q0, q1 = cuts[ch], cuts[ch + 1]
             if sorted_:
                 for p in range(q0, q1):
                     _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv,
-                                    bw, dens, pmass)
+                                    bw, dens, cnt, pmass)
             else:
                 for q in range(q0, q1):
                     _splat_particle(pos, vel, order[q], inv_dx, nx, ny, nz, o0, o1, o2, st,
-                                    bu, bv, bw, dens, pmass)
+                                    bu, bv, bw, dens, cnt, pmass)
 
 
 @njit(parallel=True, cache=True)
-def _splat_rows(start, bshape, rlo, rhi):
+def _splat_rows(cnt, bshape, rlo, rhi):
     """Where the splat can have written (``_splat_particle``): for every row (a, b) of the
     box buffers (a <= bx, b <= by: the face grids' rows too), the k-range [rlo, rhi) of
     entries that particles of the box cells (a - 1 .. a + 1, b - 1 .. b + 1) reach; rlo >= rhi
-    where none does. A particle of cell (i, j, k) splats its own cell and the ones beside it
-    (the faces along its axis: i and i + 1), so a buffer row's entries lie within one of
+    where none does (cnt: the splat's count of each box cell's particles, flat). A
+    particle of cell (i, j, k) splats its own cell and the ones beside it (the faces
+    along its axis: i and i + 1), so a buffer row's entries lie within one of
     the k-extent of the particles in the 3 x 3 cell rows around it (one more for w's faces).
     Every entry outside these ranges is zero after the splat: the reductions write the
     grids' zeros there without reading the buffers."""
     bx, by, bz = bshape[0], bshape[1], bshape[2]
     kmin = np.empty((bx, by), np.int64)
     kmax = np.empty((bx, by), np.int64)
-    for a in prange(bx):  # each cell row's first and last occupied cell (the sort's starts)
+    for a in prange(bx):  # each cell row's first and last occupied cell
         for b in range(by):
             c = (a * by + b) * bz
             lo, hi = bz, -1
-            if start[c + bz] > start[c]:
-                for k in range(bz):
-                    if start[c + k + 1] > start[c + k]:
-                        lo = k
-                        break
-                for k in range(bz - 1, -1, -1):
-                    if start[c + k + 1] > start[c + k]:
+            for k in range(bz):
+                if cnt[c + k] > 0:
+                    lo = k
+                    break
+            if lo < bz:
+                for k in range(bz - 1, lo - 1, -1):
+                    if cnt[c + k] > 0:
                         hi = k
                         break
             kmin[a, b], kmax[a, b] = lo, hi
@@ -423,14 +476,13 @@ def _reduce_interleaved(buf, out, valid, lo, rlo, rhi):
 
 
 @njit(parallel=True, cache=True)
-def _copy_cells(dens, start, out_dens, out_cnt, lo, rlo, rhi):
-    """The volume fractions out of the box buffer (zeroing it) and each cell's particle
-    count from the sort's starts (``cell_order``: a particle's cell is its count's); where
-    ``_splat_rows`` says no particle reached, zeros without reading the buffer."""
+def _copy_cells(dens, cnt, out_dens, out_cnt, lo, rlo, rhi):
+    """The volume fractions and each cell's particle count out of the box buffers
+    (zeroing them); where ``_splat_rows`` says no particle reached, zeros without reading
+    the buffers."""
     bx, by, bz = dens.shape
     for i in prange(bx):
         for j in range(by):
-            c = (i * by + j) * bz
             k0 = min(rlo[i, j], bz)
             k1 = max(min(rhi[i, j], bz), k0)
             for k in range(bz):
@@ -439,8 +491,9 @@ def _copy_cells(dens, start, out_dens, out_cnt, lo, rlo, rhi):
                     out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = 0
                     continue
                 out_dens[lo[0] + i, lo[1] + j, lo[2] + k] = dens[i, j, k]
-                out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = start[c + k + 1] - start[c + k]
+                out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = cnt[i, j, k]
                 dens[i, j, k] = 0.0
+                cnt[i, j, k] = 0
 
 
 _NO_ORDER = np.zeros(0, np.int32)  # (p2g_sorted: the order the splat does not read)
@@ -458,38 +511,71 @@ class SplatBuffers:
         if self.shape != (bx, by, bz):
             self.shape = (bx, by, bz)
             self.arrays = (np.zeros((bx + 1, by, bz, 2)), np.zeros((bx, by + 1, bz, 2)),
-                           np.zeros((bx, by, bz + 1, 2)), np.zeros((bx, by, bz)))
+                           np.zeros((bx, by, bz + 1, 2)), np.zeros((bx, by, bz)),
+                           np.zeros((bx, by, bz), np.int32))
         return self.arrays
 
 
-def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buffers=None):
+def _p2g_cuts(pos, vel, order, cuts, dx, shape, lo, hi, out, pmass, buffers):
+    """Splat through ``order`` (None: storage order) in the chunks ``cuts``
+    (``_splat_ordered``), then the fields out of the buffers."""
+    bx, by, bz = (int(x) for x in hi - lo)
+    bu, bv, bw, dens, cnt = (buffers or SplatBuffers()).get(bx, by, bz)
+    _splat_ordered(pos, vel, _NO_ORDER if order is None else order, 1.0 / dx,
+                   np.asarray(shape, np.int64), lo, hi - lo, np.asarray(cuts, np.int64),
+                   bu.reshape(-1), bv.reshape(-1), bw.reshape(-1), dens.reshape(-1),
+                   cnt.reshape(-1), pmass, order is None)
+    u, v, w, valid_u, valid_v, valid_w, density, count = out
+    rlo = np.empty((bx + 1, by + 1), np.int64)
+    rhi = np.empty((bx + 1, by + 1), np.int64)
+    _splat_rows(cnt.reshape(-1), hi - lo, rlo, rhi)
+    _reduce_interleaved(bu, u, valid_u, lo, rlo, rhi)
+    _reduce_interleaved(bv, v, valid_v, lo, rlo, rhi)
+    _reduce_interleaved(bw, w, valid_w, lo, rlo, rhi)
+    _copy_cells(dens, cnt, density, count, lo, rlo, rhi)
+
+
+def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buffers=None,
+                edges=None):
     """``p2g`` through a cell order (``cell_order``): the same fields (the sums taken in
     cell order), one set of box buffers splatted slab-chunk by slab-chunk in two colours,
     each face's weight and weighted velocity side by side in memory. ``buffers``
     (a SplatBuffers) keeps them for the next call. ``order`` None: the particles are
     already in cell order (``p2g_sorted``), read with no index array between. ``start``
-    must be the order of these particles' own cells (``cell_keys`` of ``pos``): the cells'
-    counts are read from it, and the colouring's chunks are cut along it."""
+    must be the order of these particles' own cells (``cell_keys`` of ``pos``): the
+    colouring's chunks are cut along it, at ``edges`` (``slab_chunks``; None: 8 a
+    thread, of >= 2 slabs)."""
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
     if np.any(hi <= lo):
         return
-    bx, by, bz = (int(x) for x in hi - lo)
-    bu, bv, bw, dens = (buffers or SplatBuffers()).get(bx, by, bz)
-    edges = slab_chunks(start, hi - lo, 8 * numba.get_num_threads())
-    _splat_ordered(pos, vel, _NO_ORDER if order is None else order, 1.0 / dx,
-                   np.asarray(shape, np.int64), lo, hi - lo, start, edges, bu.reshape(-1),
-                   bv.reshape(-1), bw.reshape(-1), dens.reshape(-1), pmass, order is None)
-    u, v, w, valid_u, valid_v, valid_w, density, count = out
-    rlo = np.empty((bx + 1, by + 1), np.int64)
-    rhi = np.empty((bx + 1, by + 1), np.int64)
-    _splat_rows(start, hi - lo, rlo, rhi)
-    _reduce_interleaved(bu, u, valid_u, lo, rlo, rhi)
-    _reduce_interleaved(bv, v, valid_v, lo, rlo, rhi)
-    _reduce_interleaved(bw, w, valid_w, lo, rlo, rhi)
-    _copy_cells(dens, start, density, count, lo, rlo, rhi)
+    if edges is None:
+        edges = slab_chunks(start, hi - lo, 8 * numba.get_num_threads())
+    _p2g_cuts(pos, vel, order, chunk_cuts(start, edges, hi - lo), dx, shape, lo, hi, out,
+              pmass, buffers)
 
 
-def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125, buffers=None):
+def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125, buffers=None,
+               edges=None):
     """``p2g`` for particles already in cell order (gathered through ``cell_order``)."""
-    p2g_ordered(pos, vel, start, None, dx, shape, lo, hi, out, pmass, buffers)
+    p2g_ordered(pos, vel, start, None, dx, shape, lo, hi, out, pmass, buffers, edges)
+
+
+def p2g_chunks(pos, vel, key, cuts, dx, shape, lo, hi, out, pmass=0.125, buffers=None):
+    """``p2g`` with no sort: the particles in storage order, in the index ranges ``cuts``
+    (``chunk_cuts`` of the last cell order they were gathered into), when those ranges
+    still write apart in two colours (``chunks_apart`` on their cells now, ``key``).
+    Returns False, writing nothing, where they do not (or where the ranges do not cover
+    the particles): the caller sorts them again. The same fields as ``p2g_sorted`` but
+    for the order of the sums (storage order, which the particles' moves since the sort
+    have taken a little away from cell order)."""
+    lo = np.asarray(lo, np.int64)
+    hi = np.asarray(hi, np.int64)
+    if np.any(hi <= lo):
+        return True
+    if cuts.shape[0] < 2 or cuts[0] != 0 or cuts[-1] != pos.shape[0]:
+        return False
+    if not chunks_apart(key, cuts, lo):
+        return False
+    _p2g_cuts(pos, vel, None, cuts, dx, shape, lo, hi, out, pmass, buffers)
+    return True
