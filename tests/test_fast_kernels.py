@@ -507,6 +507,28 @@ def test_fast_frames_equal_reference_frames(scene, res, frames, extra):
         assert abs(ke - b["kinetic_energy"]) <= 1e-9 * max(1.0, ke)
 
 
+@pytest.mark.parametrize("scene,extra", [
+    ("dam_break", ()), ("dam_obstacles", ()), ("pour_steps", ()),
+    ("dam_obstacles", ("solver=jacobi", "solver.tol=null", "solver.max_iters=8",
+                       "sim.volume_mode=position"))])
+def test_the_extrapolation_before_the_projection_changes_no_frame(scene, extra):
+    """Without a frame record (no u_star, u_prev over the box) the fast path does not fill
+    the faces beyond the liquid before the projection: every later reader reads faces P2G
+    gave a weight. The particles after a short run are the same bits as a run recording
+    every field (which fills them)."""
+    from neuroflip.sim.simulation import RECORD_FIELDS
+    out = []
+    for capture in (frozenset(), RECORD_FIELDS):
+        cfg = compose("simulate", [f"scene={scene}", "resolution=20", "frames=14", *extra])
+        sim = build_simulation(cfg, capture=capture)
+        assert sim._extrapolate_first == bool(capture)
+        for _ in range(14):
+            sim.advance_frame()
+        out.append((sim.pos.copy(), sim.vel.copy(), sim.u[1].copy()))
+    for a, b in zip(*out):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_parallel_counting_order_is_the_serial_one():
     rng = np.random.default_rng(13)
     shape, dx = (14, 9, 6), 0.1

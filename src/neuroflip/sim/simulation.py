@@ -93,6 +93,14 @@ class Simulation:
         reads = getattr(solver, "reads_phi", True)
         self.phi_sweep = (True if "phi" in self.capture or reads is True else
                           "inside" if reads == "inside" else False)
+        # the fast path fills the faces beyond the liquid before the projection only where
+        # a frame record reads them (u_star, u_prev over the box): every other reader of
+        # those velocities (G2P's u_old, at the particles P2G splatted from; the
+        # divergence and the network's inputs, at FLUID cells' faces; the projection and
+        # the extrapolation after it, from the FLUID faces) reads faces P2G gave a weight,
+        # but for a corner weight below P2G's 1e-9 (``_extrapolate_first``)
+        self._extrapolate_first = (params.kernels != "fast"
+                                   or not self.capture.isdisjoint(("u_star", "u_prev")))
         self.time = 0.0
         self.frame = 0
         self.steps = 0
@@ -531,7 +539,8 @@ class Simulation:
         with self._timed("level_set"):
             self._build_level_set()
         with self._timed("extrapolate"):
-            self._extrapolate(after_projection=False)
+            if self._extrapolate_first:
+                self._extrapolate(after_projection=False)
         u_old = self._velocity_before_forces()
         with self._timed("forces"):
             self._apply_forces(dt)
