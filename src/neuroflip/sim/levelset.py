@@ -388,12 +388,20 @@ def _balanced_cuts(state, T):
 
 @njit(parallel=True, cache=True)
 def _write_signed(phi, lo, ind, dist):
+    """phi over the box: the distances (dist, padded by a cell) signed by the indicator;
+    through flat views at unsigned offsets (no wraparound checks)."""
     bx, by, bz = ind.shape
+    ny, nz = phi.shape[1], phi.shape[2]
+    dy, dz = dist.shape[1], dist.shape[2]
+    pf, tf, df = phi.reshape(-1), ind.reshape(-1), dist.reshape(-1)
     for i in prange(bx):
         for j in range(by):
-            for k in range(bz):
-                d = dist[i + 1, j + 1, k + 1]
-                phi[lo[0] + i, lo[1] + j, lo[2] + k] = d if ind[i, j, k] > 0.0 else -d
+            out = np.uint64(((lo[0] + i) * ny + lo[1] + j) * nz + lo[2])
+            src = np.uint64(((i + 1) * dy + j + 1) * dz + 1)
+            at = np.uint64((i * by + j) * bz)
+            for k in range(np.uint64(bz)):
+                d = df[src + k]
+                pf[out + k] = d if tf[at + k] > 0.0 else -d
 
 
 class PendingSweep:
