@@ -290,6 +290,43 @@ def test_pieces_taken_from_a_counter_give_the_same_bits():
             np.testing.assert_array_equal(b, a)
 
 
+def test_g2p_pieces_along_the_chunks_give_their_slabs():
+    """The fused G2P + advection in pieces cut along P2G's chunks (``cuts``) gives the same
+    particles as equal pieces, and its bounds per piece give each chunk's first and last
+    x-slab of its particles' new cells (``chunk_slabs_from_bounds``): what the next
+    step's check reads instead of a pass over the keys."""
+    rng = np.random.default_rng(17)
+    shape, dx, dt = (30, 9, 7), 0.1, 0.05
+    pos, vel, u, u_old, extent, _ = _flow(rng, 6000, shape, dx)
+    open_mask = np.zeros(6, np.uint8)  # (closed: every particle stays)
+    lo, hi = np.zeros(3, np.int64), np.array(shape, np.int64)
+    key = np.empty(len(pos), np.int64)
+    transfer.cell_keys(pos, dx, hi, key)
+    start, order = transfer.cell_order(key, lo, hi)
+    pos, vel = pos[order].copy(), vel[order].copy()
+    chunks = transfer.chunk_cuts(start, transfer.slab_chunks(start, hi - lo, 8, width=4), hi - lo)
+    per = 3
+    cuts = np.append((chunks[:-1, None] + (np.diff(chunks)[:, None] * np.arange(per)) // per)
+                     .ravel(), len(pos))
+    runs = []
+    for c in (particles.EQUAL_PIECES, cuts):
+        p, v, n = pos.copy(), vel.copy(), len(pos)
+        gone, k = np.zeros(n, np.bool_), np.empty(n, np.int64)
+        bounds = np.empty((max(len(c) - 1, 4), 2, 3))
+        particles.g2p_advect(p, v, *u, *u_old, dx, dt, 0.95, extent, open_mask, gone, k,
+                             hi, bounds, threads=2, cuts=c)
+        runs.append((p, v, gone, k, bounds))
+    for a, b in zip(runs[0][:4], runs[1][:4]):
+        np.testing.assert_array_equal(b, a)
+    p, _, gone, k, bounds = runs[1]
+    assert not gone.any()  # (no particle left: every one is in its chunk's bounds)
+    want = np.empty((len(chunks) - 1, 2), np.int64)
+    transfer._chunk_slabs(k, chunks, np.int64(0), want)
+    got = transfer.chunk_slabs_from_bounds(bounds, per, dx, shape[0], lo)
+    np.testing.assert_array_equal(got, want)
+    assert transfer.chunks_apart(k, chunks, lo) == transfer.chunks_apart(k, chunks, lo, got)
+
+
 def test_g2p_advect_takes_the_displacement_in_its_pass():
     """With the position correction's displacement, the fused pass gives G2P + advection
     and then the displacement's move, bit for bit, on either path (sim.volume_path: its

@@ -143,11 +143,13 @@ def displace(pos, d, dx, extent, open_mask, gone):
 # after the velocity's move (rk2), or through the velocity's midpoint sample of u + d / dt
 # (mid: the caller passes that sum as the displacement)
 PATHS = {"start": 0, "rk2": 1, "mid": 2}
+EQUAL_PIECES = np.zeros(0, np.int64)  # (g2p_advect's cuts: S pieces of equal size)
 
 
 @njit(parallel=True, cache=True)
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
-               gone, key, shape, bounds, du=None, dv=None, dw=None, path=0, threads=0):
+               gone, key, shape, bounds, du=None, dv=None, dw=None, path=0, threads=0,
+               cuts=EQUAL_PIECES):
     """G2P (``transfer.flip_update``, the PIC/FLIP blend of ``transfer.g2p``) and then RK2
     advection (``advect``) in one pass over the particles: the first advection sample is
     the PIC value G2P already took. With face displacements (du, dv, dw: metres, the
@@ -164,8 +166,10 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     from a shared counter as they finish the last (``sched``: a busy core holds up only
     the pieces it is running); ``threads``: the workers that take them (numba's thread
     count, from the caller: a kernel calling ``numba.get_num_threads`` is not cached; 0,
-    one per piece). The grids are read through their flat views
-    (``interp.sample_flat``): the same numbers as ``g2p`` then ``advect``."""
+    one per piece); ``cuts`` (S + 1 indices, empty: pieces of equal size): where each
+    piece begins (the caller's ranges, whose bounds it reads: P2G's chunks). The grids
+    are read through their flat views (``interp.sample_flat``): the same numbers as
+    ``g2p`` then ``advect``."""
     if du is None:  # (numba prunes the branch the argument's type rules out)
         displace = False
         df, dvf, dwf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
@@ -197,7 +201,11 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
                 break
             l0, l1, l2 = np.inf, np.inf, np.inf
             h0, h1, h2 = -np.inf, -np.inf, -np.inf
-            for p in range((piece * n) // S, ((piece + 1) * n) // S):
+            if cuts.shape[0] > S:
+                p0, p1 = cuts[piece], cuts[piece + 1]
+            else:
+                p0, p1 = (piece * n) // S, ((piece + 1) * n) // S
+            for p in range(p0, p1):
                 x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
                 i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(x, y, z, inv_dx, nx,
                                                                            ny, nz)

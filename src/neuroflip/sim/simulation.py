@@ -117,6 +117,7 @@ class Simulation:
         self._key = np.empty(self.pos.shape[0], np.int64)
         transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64), self._key)
         self._bounds = None
+        self._chunk_bounds = None  # the fused G2P's bounds per piece of P2G's chunks
         self._spare = None
         self.reorder_every = REORDER_EVERY
         self._cuts = None  # the particle ranges of the last sort's chunks (p2g_chunks)
@@ -225,10 +226,15 @@ class Simulation:
             transfer.p2g(self.pos, self.vel, self.dx, self.grid.shape, self.lo, self.hi, out)
             return
         self._since_sort += 1
+        slabs = None
+        if self._chunk_bounds is not None:
+            slabs = transfer.chunk_slabs_from_bounds(*self._chunk_bounds, self.dx,
+                                                     self.grid.shape[0], self.lo)
+            self._chunk_bounds = None
         if (self._cuts is not None and self._since_sort < self.reorder_every
                 and transfer.p2g_chunks(self.pos, self.vel, self._key, self._cuts, self.dx,
                                         self.grid.shape, self.lo, self.hi, out,
-                                        buffers=self._splat)):
+                                        buffers=self._splat, slabs=slabs)):
             return  # (no sort: the last one's chunks still write apart)
         # put the arrays in cell order, so that every particle loop reads the grid in order
         start, order = transfer.cell_order(self._key, self.lo, self.hi)
@@ -495,15 +501,28 @@ class Simulation:
             transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
                                self._key)
             self._bounds = None
+            self._chunk_bounds = None  # (the pushed particles' bounds are not these)
 
     def _g2p_advect(self, u_old, dt, disp=None):
         """The fast path's G2P and advection in one pass (particles.g2p_advect), with the
         position correction's displacement ``disp`` where given, along sim.volume_path (the
         same pass: no second one over the particles; obstacles push the particles out once,
         after both moves, where the reference path's rk2 ``_displace`` pushes after each)."""
-        gone = np.zeros(self.pos.shape[0], np.bool_)
+        n = self.pos.shape[0]
+        gone = np.zeros(n, np.bool_)
         T = numba.get_num_threads()
-        bounds = np.empty((sched.PIECES_PER_THREAD * T, 2, 3))
+        S = sched.PIECES_PER_THREAD * T
+        cuts, per = particles.EQUAL_PIECES, 0
+        if self._cuts is not None and self._cuts[-1] == n:
+            # the pieces cut P2G's chunks (each into ``per``): their bounds give the
+            # chunks' slabs for the next step's check (p2g_chunks), with no pass of its own
+            m = self._cuts.shape[0] - 1
+            per = -(-S // m)
+            cuts = (self._cuts[:-1, None] + (np.diff(self._cuts)[:, None]
+                                             * np.arange(per)) // per).ravel()
+            cuts = np.append(cuts, n)
+            S = m * per
+        bounds = np.empty((S, 2, 3))
         if disp is None:
             extra = ()
         else:
@@ -513,8 +532,9 @@ class Simulation:
         particles.g2p_advect(self.pos, self.vel, *self.u, *u_old, self.dx, dt,
                              self.params.flip_ratio, self.extent, self.open_mask, gone,
                              self._key, np.asarray(self.grid.shape, np.int64), bounds, *extra,
-                             threads=T)
+                             threads=T, cuts=cuts)
         self._bounds = np.stack([bounds[:, 0].min(axis=0), bounds[:, 1].max(axis=0)])
+        self._chunk_bounds = (bounds, per) if per else None
         return gone
 
     def _velocity_plus_displacement(self, disp, dt):

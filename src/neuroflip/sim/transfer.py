@@ -352,13 +352,34 @@ def _apart(slabs):
     return True
 
 
-def chunks_apart(key, cuts, lo):
+def chunk_slabs_from_bounds(bounds, per, dx, nx, lo):
+    """``_chunk_slabs`` from the particles' (min, max) positions in pieces of the chunks
+    (bounds (S, 2, 3), ``per`` pieces a chunk, in order: ``particles.g2p_advect`` with
+    the chunks' ranges cut into ``per`` each): a particle's x-slab is ``cell_key``'s,
+    int(x / dx) within the grid, which rises with x, so a chunk's first and last slabs
+    are those of its least and greatest x."""
+    m = bounds.shape[0] // per
+    xlo = bounds[:m * per, 0, 0].reshape(m, per).min(axis=1)
+    xhi = bounds[:m * per, 1, 0].reshape(m, per).max(axis=1)
+    slabs = np.empty((m, 2), np.int64)
+    full = xlo <= xhi
+    inv = 1.0 / dx
+    slabs[:, 0] = np.where(full, np.clip(np.trunc(np.where(full, xlo, 0) * inv), 0, nx - 1)
+                           - lo[0], 1)
+    slabs[:, 1] = np.where(full, np.clip(np.trunc(np.where(full, xhi, 0) * inv), 0, nx - 1)
+                           - lo[0], 0)
+    return slabs
+
+
+def chunks_apart(key, cuts, lo, slabs=None):
     """Whether the particle ranges ``cuts`` (``chunk_cuts`` of an earlier cell order) can
     still be splatted in two colours, even ranges then odd ones, with no two threads
     writing one place: the particles have moved since the ranges were cut, and the
-    test is on the cells they are in now (``key``)."""
-    slabs = np.empty((cuts.shape[0] - 1, 2), np.int64)
-    _chunk_slabs(key, cuts, np.int64(lo[0]), slabs)
+    test is on the cells they are in now (``key``; or each range's first and last
+    x-slab, ``slabs``, where the caller has them: ``chunk_slabs_from_bounds``)."""
+    if slabs is None:
+        slabs = np.empty((cuts.shape[0] - 1, 2), np.int64)
+        _chunk_slabs(key, cuts, np.int64(lo[0]), slabs)
     return bool(_apart(slabs))
 
 
@@ -561,12 +582,14 @@ def p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, pmass=0.125, buffers=Non
     p2g_ordered(pos, vel, start, None, dx, shape, lo, hi, out, pmass, buffers, edges)
 
 
-def p2g_chunks(pos, vel, key, cuts, dx, shape, lo, hi, out, pmass=0.125, buffers=None):
+def p2g_chunks(pos, vel, key, cuts, dx, shape, lo, hi, out, pmass=0.125, buffers=None,
+               slabs=None):
     """``p2g`` with no sort: the particles in storage order, in the index ranges ``cuts``
     (``chunk_cuts`` of the last cell order they were gathered into), when those ranges
     still write apart in two colours (``chunks_apart`` on their cells now, ``key``).
     Returns False, writing nothing, where they do not (or where the ranges do not cover
-    the particles): the caller sorts them again. The same fields as ``p2g_sorted`` but
+    the particles): the caller sorts them again. ``slabs``: the ranges' x-slabs now, where
+    the caller has them (``chunks_apart``). The same fields as ``p2g_sorted`` but
     for the order of the sums (storage order, which the particles' moves since the sort
     have taken a little away from cell order)."""
     lo = np.asarray(lo, np.int64)
@@ -575,7 +598,7 @@ def p2g_chunks(pos, vel, key, cuts, dx, shape, lo, hi, out, pmass=0.125, buffers
         return True
     if cuts.shape[0] < 2 or cuts[0] != 0 or cuts[-1] != pos.shape[0]:
         return False
-    if not chunks_apart(key, cuts, lo):
+    if not chunks_apart(key, cuts, lo, slabs):
         return False
     _p2g_cuts(pos, vel, None, cuts, dx, shape, lo, hi, out, pmass, buffers)
     return True
