@@ -332,7 +332,7 @@ def _chunk_slabs(key, cuts, lo0, out):
             i = (key[p] >> (2 * KEY_BITS)) - lo0
             a = min(a, i)
             b = max(b, i)
-        out[c, 0], out[c, 1] = (a, b) if b >= 0 else (1, 0)
+        out[c, 0], out[c, 1] = (a, b) if cuts[c + 1] > cuts[c] else (1, 0)
 
 
 @njit(cache=True)
