@@ -306,8 +306,8 @@ def test_g2p_pieces_along_the_chunks_give_their_slabs():
     pos, vel = pos[order].copy(), vel[order].copy()
     chunks = transfer.chunk_cuts(start, transfer.slab_chunks(start, hi - lo, 8, width=4), hi - lo)
     per = 3
-    cuts = np.append((chunks[:-1, None] + (np.diff(chunks)[:, None] * np.arange(per)) // per)
-                     .ravel(), len(pos))
+    cuts = transfer.split_chunks(chunks, per)
+    assert cuts[0] == 0 and cuts[-1] == len(pos) and np.all(np.diff(cuts) >= 0)
     runs = []
     for c in (particles.EQUAL_PIECES, cuts):
         p, v, n = pos.copy(), vel.copy(), len(pos)

@@ -226,16 +226,14 @@ class Simulation:
             transfer.p2g(self.pos, self.vel, self.dx, self.grid.shape, self.lo, self.hi, out)
             return
         self._since_sort += 1
-        slabs = None
-        if self._chunk_bounds is not None:
-            slabs = transfer.chunk_slabs_from_bounds(*self._chunk_bounds, self.dx,
-                                                     self.grid.shape[0], self.lo)
-            self._chunk_bounds = None
-        if (self._cuts is not None and self._since_sort < self.reorder_every
-                and transfer.p2g_chunks(self.pos, self.vel, self._key, self._cuts, self.dx,
-                                        self.grid.shape, self.lo, self.hi, out,
-                                        buffers=self._splat, slabs=slabs)):
-            return  # (no sort: the last one's chunks still write apart)
+        bounds, self._chunk_bounds = self._chunk_bounds, None
+        if self._cuts is not None and self._since_sort < self.reorder_every:
+            slabs = None if bounds is None else transfer.chunk_slabs_from_bounds(
+                *bounds, self.dx, self.grid.shape[0], self.lo)
+            if transfer.p2g_chunks(self.pos, self.vel, self._key, self._cuts, self.dx,
+                                   self.grid.shape, self.lo, self.hi, out,
+                                   buffers=self._splat, slabs=slabs):
+                return  # (no sort: the last one's chunks still write apart)
         # put the arrays in cell order, so that every particle loop reads the grid in order
         start, order = transfer.cell_order(self._key, self.lo, self.hi)
         if self._spare is None or self._spare[0].shape != self.pos.shape:
@@ -518,9 +516,7 @@ class Simulation:
             # chunks' slabs for the next step's check (p2g_chunks), with no pass of its own
             m = self._cuts.shape[0] - 1
             per = -(-S // m)
-            cuts = (self._cuts[:-1, None] + (np.diff(self._cuts)[:, None]
-                                             * np.arange(per)) // per).ravel()
-            cuts = np.append(cuts, n)
+            cuts = transfer.split_chunks(self._cuts, per)
             S = m * per
         bounds = np.empty((S, 2, 3))
         if disp is None:

@@ -322,6 +322,13 @@ def chunk_cuts(start, edges, bshape):
     return start[edges * int(bshape[1] * bshape[2])]
 
 
+def split_chunks(cuts, per):
+    """The ranges ``cuts`` (``chunk_cuts``) each cut into ``per`` of about equal size, in
+    order: chunk c's pieces are c * per .. (c + 1) * per - 1 (``chunk_slabs_from_bounds``)."""
+    inner = cuts[:-1, None] + (np.diff(cuts)[:, None] * np.arange(per)) // per
+    return np.append(inner.ravel(), cuts[-1])
+
+
 @njit(parallel=True, cache=True)
 def _chunk_slabs(key, cuts, lo0, out):
     """Each chunk's (first, last) box x-slab of its particles' cells (``cell_key``);
