@@ -329,10 +329,10 @@ def test_g2p_pieces_along_the_chunks_give_their_slabs():
 
 def test_g2p_advect_takes_the_displacement_in_its_pass():
     """With the position correction's displacement, the fused pass gives G2P + advection
-    and then the displacement's move, bit for bit, on either path (sim.volume_path: its
-    value where the particle stood, ``advect`` through it with dt = 1, or through the
-    velocity plus it over dt at the midpoint), and the cells
-    and bounds of the final positions."""
+    and then the displacement's move on either path (sim.volume_path: its value where
+    the particle stood, ``advect`` through it with dt = 1, or through the velocity plus
+    it over dt at the midpoint), within the round-off of its fused multiply-adds, and the
+    cells and bounds of the final positions."""
     rng = np.random.default_rng(6)
     shape, dx, dt = (10, 8, 6), 0.1, 0.02
     pos, vel = _particles(rng, 3000, shape, dx)
@@ -358,7 +358,7 @@ def test_g2p_advect_takes_the_displacement_in_its_pass():
     particles.displacement_at(pos, *disp, dx, d0)
     want3, gone_s = p1.copy(), gone1.copy()
     particles.displace(want3, d0, dx, extent, open_mask, gone_s)
-    np.testing.assert_array_equal(p3, want3)
+    np.testing.assert_allclose(p3, want3, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(gone3, gone_s)
     assert not np.array_equal(p3, p2)
     cells = np.empty_like(key3)
@@ -370,7 +370,7 @@ def test_g2p_advect_takes_the_displacement_in_its_pass():
     gone_d = np.zeros(int(stay.sum()), np.bool_)
     want = p1[stay].copy()
     particles.advect(want, *disp, dx, 1.0, extent, open_mask, gone_d)
-    np.testing.assert_array_equal(p2[stay], want)
+    np.testing.assert_allclose(p2[stay], want, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(gone2[stay], gone_d)
     assert gone1.any() and np.all(gone2[gone1]) and not np.array_equal(p2, p1)
     cells = np.empty_like(key2)

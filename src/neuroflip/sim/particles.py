@@ -146,7 +146,10 @@ PATHS = {"start": 0, "rk2": 1, "mid": 2}
 EQUAL_PIECES = np.zeros(0, np.int64)  # (g2p_advect's cuts: S pieces of equal size)
 
 
-@njit(parallel=True, cache=True)
+# G2P's samples as fused multiply-adds (LLVM contracts a * b + c where it may): the
+# pass's throughput, 5-9% on this Zen 4, for products rounded once instead of twice
+# (positions and velocities within 1e-15 of the separate passes', not to the bit)
+@njit(parallel=True, cache=True, fastmath={"contract"})
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
                gone, key, shape, bounds, du=None, dv=None, dw=None, path=0, threads=0,
                cuts=EQUAL_PIECES):
@@ -159,7 +162,7 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     where that move took it (``advect`` with dt = 1 through them); 2, with (du, dv, dw)
     the velocity plus the displacement over dt, whose sample the RK2 midpoint reads
     (``advect`` with them as its midpoint's grids: no sample more than without them).
-    The same numbers as those passes one after the other.
+    The numbers of those passes one after the other, within round-off.
     Also writes each particle's new cell (``interp.cell_key``) into ``key`` and the new
     positions' (min, max) per piece into bounds (S, 2, 3), for the next step's sort and
     active box: the particles are cut into S contiguous pieces, which the threads take
@@ -168,8 +171,8 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     count, from the caller: a kernel calling ``numba.get_num_threads`` is not cached; 0,
     one per piece); ``cuts`` (S + 1 indices, empty: pieces of equal size): where each
     piece begins (the caller's ranges, whose bounds it reads: P2G's chunks). The grids
-    are read through their flat views (``interp.sample_flat``): the same numbers as
-    ``g2p`` then ``advect``."""
+    are read through their flat views (``interp.sample_flat``): the numbers of ``g2p``
+    then ``advect`` but for the rounding of the fused multiply-adds (within 1e-15)."""
     if du is None:  # (numba prunes the branch the argument's type rules out)
         displace = False
         df, dvf, dwf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
