@@ -566,6 +566,51 @@ def test_the_extrapolation_before_the_projection_changes_no_frame(scene, extra):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("scene,refuse", [("dam_break", False), ("dam_obstacles", False),
+                                          ("dam_break", True)])
+def test_the_cells_are_written_where_they_are_read(scene, refuse, monkeypatch):
+    """The fused G2P writes the particles' cells only on the step before a sort (and the
+    push out of obstacles rewrites them): every sort and every chunk check that reads them
+    sees the particles' cells as they are, also where P2G's check refuses the last sort's
+    chunks (``refuse``: every other check), which sorts on a step no G2P foresaw."""
+    from neuroflip.sim import simulation
+
+    reads, checks = [], []
+    held = {}  # (the simulation, once built: its constructor sorts once)
+
+    def current(key, pos):
+        if "sim" not in held:
+            return True
+        want = np.empty_like(key)
+        transfer.cell_keys(pos, held["sim"].dx, np.asarray(held["sim"].grid.shape, np.int64),
+                           want)
+        return bool(np.array_equal(key, want))
+
+    cell_order, p2g_chunks = transfer.cell_order, transfer.p2g_chunks
+
+    def order_spy(key, lo, hi):
+        reads.append(("sort", current(key, held["sim"].pos if "sim" in held else key)))
+        return cell_order(key, lo, hi)
+
+    def chunks_spy(pos, vel, key, cuts, *a, slabs=None, **k):
+        if slabs is None and cuts.shape[0] > 1 and cuts[-1] == pos.shape[0]:
+            reads.append(("check", current(key, pos)))
+        checks.append(1)
+        if refuse and len(checks) % 2:
+            return False
+        return p2g_chunks(pos, vel, key, cuts, *a, slabs=slabs, **k)
+
+    monkeypatch.setattr(transfer, "cell_order", order_spy)
+    monkeypatch.setattr(transfer, "p2g_chunks", chunks_spy)
+    cfg = compose("simulate", [f"scene={scene}", "resolution=20", "frames=14"])
+    sim = held["sim"] = build_simulation(cfg)
+    assert sim.fast and simulation.transfer is transfer
+    for _ in range(14):
+        sim.advance_frame()
+    assert sum(1 for what, _ in reads if what == "sort") >= 3
+    assert all(ok for _, ok in reads), reads
+
+
 def test_parallel_counting_order_is_the_serial_one():
     rng = np.random.default_rng(13)
     shape, dx = (14, 9, 6), 0.1

@@ -152,7 +152,7 @@ EQUAL_PIECES = np.zeros(0, np.int64)  # (g2p_advect's cuts: S pieces of equal si
 @njit(parallel=True, cache=True, fastmath={"contract"})
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
                gone, key, shape, bounds, du=None, dv=None, dw=None, path=0, threads=0,
-               cuts=EQUAL_PIECES):
+               cuts=EQUAL_PIECES, keys=True):
     """G2P (``transfer.flip_update``, the PIC/FLIP blend of ``transfer.g2p``) and then RK2
     advection (``advect``) in one pass over the particles: the first advection sample is
     the PIC value G2P already took. With face displacements (du, dv, dw: metres, the
@@ -163,7 +163,8 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     the velocity plus the displacement over dt, whose sample the RK2 midpoint reads
     (``advect`` with them as its midpoint's grids: no sample more than without them).
     The numbers of those passes one after the other, within round-off.
-    Also writes each particle's new cell (``interp.cell_key``) into ``key`` and the new
+    Also writes each particle's new cell (``interp.cell_key``) into ``key`` (``keys``
+    False: leaves ``key`` as it is, for a caller that does not read it) and the new
     positions' (min, max) per piece into bounds (S, 2, 3), for the next step's sort and
     active box: the particles are cut into S contiguous pieces, which the threads take
     from a shared counter as they finish the last (``sched``: a busy core holds up only
@@ -235,7 +236,8 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
                 elif along and not gone[p]:  # (``advect``'s RK2 step, dt = 1)
                     tx, ty, tz = _rk2_target(df, dvf, dwf, nxp, nyp, nzp, 1.0, inv_dx, nx, ny, nz)
                     nxp, nyp, nzp = _move(pos, gone, p, tx, ty, tz, eps, extent, open_mask)
-                key[p] = cell_key(nxp, nyp, nzp, inv_dx, nx, ny, nz)
+                if keys:
+                    key[p] = cell_key(nxp, nyp, nzp, inv_dx, nx, ny, nz)
                 l0, l1, l2 = min(l0, nxp), min(l1, nyp), min(l2, nzp)
                 h0, h1, h2 = max(h0, nxp), max(h1, nyp), max(h2, nzp)
             bounds[piece, 0, 0], bounds[piece, 0, 1], bounds[piece, 0, 2] = l0, l1, l2

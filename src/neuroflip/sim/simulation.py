@@ -112,10 +112,12 @@ class Simulation:
         self.volume_mode = resolve_volume_mode(params.volume_mode,
                                                bool(getattr(solver, "exact", False)))
         # the fast path's particle order: every particle's cell (transfer.cell_key) and the
-        # particles' (min, max), both written by the fused G2P + advection; spare (pos,
-        # vel, key) buffers for the reorder
+        # particles' (min, max), both written by the fused G2P + advection (the cells only
+        # where the next P2G sorts: ``_keys_fresh`` says whether they are the particles'
+        # cells now); spare (pos, vel, key) buffers for the reorder
         self._key = np.empty(self.pos.shape[0], np.int64)
         transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64), self._key)
+        self._keys_fresh = True
         self._bounds = None
         self._chunk_bounds = None  # the fused G2P's bounds per piece of P2G's chunks
         self._spare = None
@@ -230,11 +232,18 @@ class Simulation:
         if self._cuts is not None and self._since_sort < self.reorder_every:
             slabs = None if bounds is None else transfer.chunk_slabs_from_bounds(
                 *bounds, self.dx, self.grid.shape[0], self.lo)
+            if slabs is None and not self._keys_fresh:  # (the check reads the cells)
+                transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
+                                   self._key)
+                self._keys_fresh = True
             if transfer.p2g_chunks(self.pos, self.vel, self._key, self._cuts, self.dx,
                                    self.grid.shape, self.lo, self.hi, out,
                                    buffers=self._splat, slabs=slabs):
                 return  # (no sort: the last one's chunks still write apart)
         # put the arrays in cell order, so that every particle loop reads the grid in order
+        if not self._keys_fresh:  # (a sort the last G2P did not foresee: p2g_chunks refused)
+            transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
+                               self._key)
         start, order = transfer.cell_order(self._key, self.lo, self.hi)
         if self._spare is None or self._spare[0].shape != self.pos.shape:
             self._spare = (np.empty_like(self.pos), np.empty_like(self.vel),
@@ -242,9 +251,10 @@ class Simulation:
         pos, vel, key = self._spare
         transfer.gather_rows(self.pos, order, pos)
         transfer.gather_rows(self.vel, order, vel)
-        transfer.gather_keys(self._key, order, key)
+        # (no gather of the cells: no stage reads them before the next G2P writes them)
         self._spare = (self.pos, self.vel, self._key)
         self.pos, self.vel, self._key = pos, vel, key
+        self._keys_fresh = False
         bshape = self.hi - self.lo
         edges = transfer.slab_chunks(start, bshape, 8 * numba.get_num_threads(), CHUNK_SLABS)
         self._cuts = transfer.chunk_cuts(start, edges, bshape)
@@ -498,6 +508,7 @@ class Simulation:
         if self.fast and self.has_obstacles:  # pushed particles may have changed cell
             transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
                                self._key)
+            self._keys_fresh = True
             self._bounds = None
             self._chunk_bounds = None  # (the pushed particles' bounds are not these)
 
@@ -525,10 +536,15 @@ class Simulation:
             if self.params.volume_path == "mid":
                 disp = self._velocity_plus_displacement(disp, dt)
             extra = (*disp, particles.PATHS[self.params.volume_path])
+        # the particles' cells where the next P2G sorts (obstacles: _advect finds them after
+        # the push); the other steps' P2G checks its chunks with the bounds alone
+        keys = not self.has_obstacles and (
+            self._cuts is None or self._since_sort + 1 >= self.reorder_every)
         particles.g2p_advect(self.pos, self.vel, *self.u, *u_old, self.dx, dt,
                              self.params.flip_ratio, self.extent, self.open_mask, gone,
                              self._key, np.asarray(self.grid.shape, np.int64), bounds, *extra,
-                             threads=T, cuts=cuts)
+                             threads=T, cuts=cuts, keys=keys)
+        self._keys_fresh = keys
         self._bounds = np.stack([bounds[:, 0].min(axis=0), bounds[:, 1].max(axis=0)])
         self._chunk_bounds = (bounds, per) if per else None
         return gone

@@ -264,12 +264,6 @@ def gather_rows(src, order, out):
         out[q, 2] = src[p, 2]
 
 
-@njit(parallel=True, cache=True)
-def gather_keys(src, order, out):
-    for q in prange(order.shape[0]):
-        out[q] = src[order[q]]
-
-
 PARALLEL_SORT_CELLS = 1 << 24  # threads x box cells above which cell_order counts serially
 
 
