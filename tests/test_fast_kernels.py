@@ -170,6 +170,39 @@ def test_unsorted_p2g_in_the_last_sorts_chunks_equals_reference():
                                    buffers=bufs)
 
 
+def test_p2g_without_masks_writes_the_reached_faces_as_the_reference():
+    """With no face masks in ``out`` (the fast path where no stage reads them, or a face
+    no particle reached, before the extrapolation rewrites both), P2G writes each face its
+    particles reach with the reference's value, leaves the faces beyond them as they were,
+    the cells' fields everywhere, and zeroes its buffers."""
+    rng = np.random.default_rng(8)
+    shape, dx = (30, 12, 14), 0.05
+    lo, hi = np.array([0, 0, 0], np.int64), np.array(shape, np.int64)
+    pos, vel = _particles(rng, 6000, shape, dx)
+    keep = (pos[:, 1] < 5 * dx) & (pos[:, 2] < 9 * dx)  # (a corner of the box stays empty)
+    key = np.empty(int(keep.sum()), np.int64)
+    transfer.cell_keys(pos[keep], dx, hi, key)
+    start, order = transfer.cell_order(key, lo, hi)
+    pos, vel = pos[keep][order].copy(), vel[keep][order].copy()
+    ref = _outputs(shape)
+    transfer.p2g_serial(pos, vel, dx, shape, lo, hi, ref)
+    bufs = transfer.SplatBuffers()
+    new = [np.full_like(a, 7) for a in _outputs(shape)]
+    out = (*new[:3], None, None, None, *new[6:])
+    transfer.p2g_sorted(pos, vel, start, dx, shape, lo, hi, out, buffers=bufs)
+    for a in range(3):
+        u, want, mask = new[a], ref[a], ref[3 + a]
+        np.testing.assert_allclose(u[mask == 1], want[mask == 1], rtol=0, atol=1e-12)
+        untouched = u == 7
+        assert untouched.any() and not np.any(mask[untouched]) and not np.any(want[untouched])
+        written = ~untouched
+        np.testing.assert_allclose(u[written], want[written], rtol=0, atol=1e-12)
+        assert np.all(new[3 + a] == 7)  # (no mask written)
+    for a, b in zip(ref[6:], new[6:]):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
+    assert all(not np.any(x) for x in bufs.arrays)
+
+
 @pytest.mark.parametrize("gap,apart", [(2, False), (3, True)])
 def test_chunks_of_one_colour_write_apart_three_slabs_away(gap, apart):
     """A particle of x-slab i writes slabs i - 1 .. i + 1 of the box buffers: chunks 0 and

@@ -224,6 +224,10 @@ class Simulation:
         self._phi_pending = False  # (the step rebuilds phi from the new density)
         self._update_box()
         out = (*self.u, *self.valid, self.density, self.count)
+        if self.fast and not self._extrapolate_first:
+            # no stage reads P2G's face masks, or a face no particle reached, before the
+            # extrapolation after the projection rewrites them: the reached faces alone
+            out = (*self.u, None, None, None, self.density, self.count)
         if not self.fast:
             transfer.p2g(self.pos, self.vel, self.dx, self.grid.shape, self.lo, self.hi, out)
             return

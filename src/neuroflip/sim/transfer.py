@@ -475,12 +475,22 @@ def _splat_rows(cnt, bshape, rlo, rhi):
 @njit(parallel=True, cache=True)
 def _reduce_interleaved(buf, out, valid, lo, rlo, rhi):
     """Face velocities (weighted means) and masks from an interleaved box buffer; where
-    ``_splat_rows`` says no particle reached, the zeros without reading the buffer."""
+    ``_splat_rows`` says no particle reached, the zeros without reading the buffer.
+    ``valid`` None: the reached faces' velocities alone (no mask, nothing written where
+    no particle reached), for a caller that reads neither before it rewrites them."""
     bx, by, bz = buf.shape[0], buf.shape[1], buf.shape[2]
     for i in prange(bx):
         for j in range(by):
             k0 = min(rlo[i, j], bz)
             k1 = max(min(rhi[i, j], bz), k0)
+            if valid is None:  # (numba prunes the branch the argument's type rules out)
+                for k in range(k0, k1):
+                    ww = buf[i, j, k, 0]
+                    out[lo[0] + i, lo[1] + j, lo[2] + k] = buf[i, j, k, 1] / ww \
+                        if ww > 1e-9 else 0.0
+                    buf[i, j, k, 0] = 0.0
+                    buf[i, j, k, 1] = 0.0
+                continue
             for k in range(bz):
                 if k < k0 or k >= k1:  # (the buffer is zero here: ww = 0 below)
                     out[lo[0] + i, lo[1] + j, lo[2] + k] = 0.0
@@ -566,7 +576,9 @@ def p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, out, pmass=0.125, buf
     already in cell order (``p2g_sorted``), read with no index array between. ``start``
     must be the order of these particles' own cells (``cell_keys`` of ``pos``): the
     colouring's chunks are cut along it, at ``edges`` (``slab_chunks``; None: 8 a
-    thread, of >= 2 slabs)."""
+    thread, of >= 2 slabs). ``out`` as ``p2g``'s, or with None for the three face masks:
+    then only the faces some particle reaches are written, and no mask
+    (``_reduce_interleaved``)."""
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
     if np.any(hi <= lo):
