@@ -878,3 +878,19 @@ def test_overlap_gives_the_same_frames(monkeypatch):
         assert a["substeps"] == b["substeps"] and a["particles"] == b["particles"]
         assert abs(a["volume_ratio"] - b["volume_ratio"]) < 1e-9
         assert abs(a["kinetic_energy"] - b["kinetic_energy"]) <= 1e-9 * a["kinetic_energy"]
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_body_force_adds_to_the_box_faces_alone(axis):
+    """``add_body_force`` (a parallel kernel over the box's rows) adds dv to one
+    component's faces of the box, the face one past its end along the axis included, as
+    numpy's slice of them: the same bits, nothing outside."""
+    rng = np.random.default_rng(axis)
+    shape = [12, 9, 7]
+    shape[axis] += 1
+    vel = rng.standard_normal(shape)
+    want = vel.copy()
+    lo, hi = np.array([2, 1, 3], np.int64), np.array([11, 6, 7], np.int64)
+    boundary.add_body_force(vel, axis, lo, hi, -0.0123)
+    want[boundary.box_slices(lo, hi, axis)] += -0.0123
+    np.testing.assert_array_equal(vel, want)

@@ -379,8 +379,24 @@ def velocity_plus_displacement(d, u, dt, axis, lo, hi):
                 d[i, j, k] = u[i, j, k] + d[i, j, k] / dt
 
 
+@njit(parallel=True, cache=True)
+def _add_to_box(vel, axis, lo, hi, dv):
+    """vel += dv over one component's faces of the box (the faces one past hi along
+    ``axis`` included), through the flat view: the box's rows in parallel."""
+    ny, nz = vel.shape[1], vel.shape[2]
+    e0, e1, e2 = int(axis == 0), int(axis == 1), int(axis == 2)
+    vf = vel.reshape(-1)
+    k0, k1 = np.uint64(lo[2]), np.uint64(hi[2] + e2)
+    for i in prange(lo[0], hi[0] + e0):
+        for j in range(lo[1], hi[1] + e1):
+            row = np.uint64((i * ny + j) * nz)
+            for k in range(k0, k1):
+                vf[row + k] += dv
+
+
 def add_body_force(vel, axis, lo, hi, dv):
     """Add dv (m/s) to every face of one component inside the box."""
     if dv != 0.0:
-        vel[box_slices(lo, hi, axis)] += dv
+        _add_to_box(vel, int(axis), np.asarray(lo, np.int64), np.asarray(hi, np.int64),
+                    float(dv))
 
