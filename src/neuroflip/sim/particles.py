@@ -146,9 +146,10 @@ PATHS = {"start": 0, "rk2": 1, "mid": 2}
 EQUAL_PIECES = np.zeros(0, np.int64)  # (g2p_advect's cuts: S pieces of equal size)
 
 
-# G2P's samples as fused multiply-adds (LLVM contracts a * b + c where it may): the
-# pass's throughput, 5-9% on this Zen 4, for products rounded once instead of twice
-# (positions and velocities within 1e-15 of the separate passes', not to the bit)
+# G2P's samples as fused multiply-adds (LLVM contracts a * b + c where it may): the pass
+# takes 1/1.12 as long on the Zen 4 VM of 2026-12-21 (scripts/issue12_kernel_ab.py), for
+# products rounded once instead of twice (positions and velocities within 1e-15 of the
+# separate passes', not to the bit)
 @njit(parallel=True, cache=True, fastmath={"contract"})
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
                gone, key, shape, bounds, du=None, dv=None, dw=None, path=0, threads=0,
