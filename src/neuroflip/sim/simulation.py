@@ -233,21 +233,17 @@ class Simulation:
             return
         self._since_sort += 1
         bounds, self._chunk_bounds = self._chunk_bounds, None
-        if self._cuts is not None and self._since_sort < self.reorder_every:
+        if not self._sort_due(self._since_sort):
             slabs = None if bounds is None else transfer.chunk_slabs_from_bounds(
                 *bounds, self.dx, self.grid.shape[0], self.lo)
-            if slabs is None and not self._keys_fresh:  # (the check reads the cells)
-                transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
-                                   self._key)
-                self._keys_fresh = True
+            if slabs is None:  # (the check reads the cells)
+                self._ensure_keys()
             if transfer.p2g_chunks(self.pos, self.vel, self._key, self._cuts, self.dx,
                                    self.grid.shape, self.lo, self.hi, out,
                                    buffers=self._splat, slabs=slabs):
                 return  # (no sort: the last one's chunks still write apart)
         # put the arrays in cell order, so that every particle loop reads the grid in order
-        if not self._keys_fresh:  # (a sort the last G2P did not foresee: p2g_chunks refused)
-            transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
-                               self._key)
+        self._ensure_keys()  # (a sort the last G2P did not foresee: p2g_chunks refused)
         start, order = transfer.cell_order(self._key, self.lo, self.hi)
         if self._spare is None or self._spare[0].shape != self.pos.shape:
             self._spare = (np.empty_like(self.pos), np.empty_like(self.vel),
@@ -265,6 +261,18 @@ class Simulation:
         self._since_sort = 0
         transfer.p2g_sorted(self.pos, self.vel, start, self.dx, self.grid.shape, self.lo,
                             self.hi, out, buffers=self._splat, edges=edges)
+
+    def _sort_due(self, since_sort):
+        """Whether P2G sorts the particles on the step ``since_sort`` steps after the last
+        sort (G2P asks for the next step's, to write the cells that sort reads)."""
+        return self._cuts is None or since_sort >= self.reorder_every
+
+    def _ensure_keys(self):
+        """The particles' cells into ``_key`` where the last G2P did not write them."""
+        if not self._keys_fresh:
+            transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
+                               self._key)
+            self._keys_fresh = True
 
     def _mark_cells(self):
         if self.fast:
@@ -542,8 +550,7 @@ class Simulation:
             extra = (*disp, particles.PATHS[self.params.volume_path])
         # the particles' cells where the next P2G sorts (obstacles: _advect finds them after
         # the push); the other steps' P2G checks its chunks with the bounds alone
-        keys = not self.has_obstacles and (
-            self._cuts is None or self._since_sort + 1 >= self.reorder_every)
+        keys = not self.has_obstacles and self._sort_due(self._since_sort + 1)
         particles.g2p_advect(self.pos, self.vel, *self.u, *u_old, self.dx, dt,
                              self.params.flip_ratio, self.extent, self.open_mask, gone,
                              self._key, np.asarray(self.grid.shape, np.int64), bounds, *extra,
