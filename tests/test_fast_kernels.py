@@ -744,6 +744,34 @@ def test_the_inside_sweep_is_the_full_sweep_inside():
             np.testing.assert_array_equal(again, inside)
 
 
+def test_the_seeds_in_one_pass_are_the_seeds_of_the_indicator():
+    """The level set without sweeps (a classical solver's step) in one pass from the
+    volume fractions gives what the indicator, the seeds and the signed write give, bit
+    for bit: both fits, with and without thin sheets, in a box inside a larger grid."""
+    from neuroflip.sim.levelset import _box_indicator, signed_distance_box
+
+    rng = np.random.default_rng(11)
+    n = (21, 18, 23)
+    x, y, z = np.meshgrid(*(np.arange(m) for m in n), indexing="ij")
+    dens = np.clip(8 + 3 * np.sin(0.5 * x) * np.cos(0.3 * z) - y + 0.5, 0, 1)
+    dens = dens + rng.uniform(-0.3, 0.3, n) * (rng.random(n) < 0.3)  # some outside [0, 1]
+    dens[rng.random(n) < 0.02] = 0.5  # on the crossing itself
+    for lo, hi in (((0, 0, 0), n), ((2, 1, 3), (19, 15, 20)), ((5, 0, 0), (6, 18, 23))):
+        lo, hi = np.asarray(lo, np.int64), np.asarray(hi, np.int64)
+        sl = tuple(slice(a, b) for a, b in zip(lo, hi))
+        for fit, thin in (("splat", False), ("splat", True), ("linear", False),
+                          ("linear", True)):
+            ind = np.empty(tuple(hi - lo))
+            _box_indicator(dens, lo, hi, fit == "linear", ind)
+            want = np.full(n, 3.0)
+            signed_distance_box(ind, lo, 3.0, thin, want, sweep=False)
+            got = np.full(n, 3.0)
+            assert levelset.liquid_level_set_into(got, dens, lo, hi, 3.0, fit, thin,
+                                                  sweep=False) is got
+            np.testing.assert_array_equal(got, want)
+            assert np.sum(np.abs(got[sl]) < 3.0) > 50  # (seeds on both sides)
+
+
 def test_a_network_run_sweeping_the_inside_gives_the_same_frames():
     """The network's step sweeps the liquid's side only: the same frames, bit for bit, as
     a run that sweeps every distance, and the same phi once read (sim.overlap off in

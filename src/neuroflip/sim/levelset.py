@@ -163,6 +163,28 @@ SWEEP_BLOCK = 8  # i-planes per pipeline stage (a parallel launch costs ~2 us he
 SERIAL_SWEEP_CELLS = 32768  # smaller boxes sweep on one thread (the launches cost more)
 
 
+@njit(inline="always", cache=True)
+def _indicator(f, linear):
+    """phi_hat near the surface (cells, positive outside) of one volume fraction f, as
+    ``surface_indicator``."""
+    if linear:
+        return (0.5 - f) / 0.75
+    f = min(max(f, 0.0), 1.0)
+    if f >= 0.5:
+        return np.sqrt(2.0 * (1.0 - f)) - 1.0
+    return 1.0 - np.sqrt(2.0 * f)
+
+
+@njit(inline="always", cache=True)
+def _outside(f, linear):
+    """``_indicator(f, linear) > 0`` without its square root: f < 1/2 (for the clamped f of
+    the splat fit; 2f < 1 gives sqrt(2f) < 1 in IEEE arithmetic, and a NaN is outside
+    neither way)."""
+    if linear:
+        return (0.5 - f) / 0.75 > 0.0
+    return min(max(f, 0.0), 1.0) < 0.5
+
+
 @njit(parallel=True, cache=True)
 def _box_indicator(density, lo, hi, linear, ind):
     """phi_hat near the surface (cells, positive outside) over the box, as
@@ -171,15 +193,73 @@ def _box_indicator(density, lo, hi, linear, ind):
     for i in prange(bx):
         for j in range(by):
             for k in range(bz):
-                f = density[lo[0] + i, lo[1] + j, lo[2] + k]
-                if linear:
-                    ind[i, j, k] = (0.5 - f) / 0.75
-                else:
-                    f = min(max(f, 0.0), 1.0)
-                    if f >= 0.5:
-                        ind[i, j, k] = np.sqrt(2.0 * (1.0 - f)) - 1.0
-                    else:
-                        ind[i, j, k] = 1.0 - np.sqrt(2.0 * f)
+                ind[i, j, k] = _indicator(density[lo[0] + i, lo[1] + j, lo[2] + k], linear)
+
+
+@njit(parallel=True, cache=True)
+def _sides(density, lo, hi, linear, side):
+    """1 where a box cell's indicator is positive (outside the liquid: ``_outside``), else
+    0; side: flat (bx, by, bz) uint8."""
+    ny, nz = density.shape[1], density.shape[2]
+    bx, by, bz = hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
+    df = density.reshape(-1)
+    for a in prange(bx):
+        for b in range(by):
+            row = np.uint64(((lo[0] + a) * ny + lo[1] + b) * nz + lo[2])
+            at = np.uint64((a * by + b) * bz)
+            for c in range(np.uint64(bz)):
+                side[at + c] = np.uint8(1) if _outside(df[row + c], linear) else np.uint8(0)
+
+
+@njit(parallel=True, cache=True)
+def _surface_phi(density, lo, hi, linear, band, keep_outside, phi, side):
+    """``signed_distance_box(sweep=False)`` of ``_box_indicator``'s indicator from the
+    volume fractions, with no indicator, distance, state or city-block buffer: at each box
+    cell, its indicator s where a box neighbour lies on the other side of the surface (or,
+    ``keep_outside``, where 0 < s < 1), clamped to |s| <= 1, else ``band``, signed by s
+    (``_seed_box`` then ``_write_signed``: the same numbers). The sides come from
+    ``_sides`` (no square root; the seeds alone take one), each row's neighbours compared
+    in loops without branches (a row beyond the box is the row itself: the same side), a
+    row with no seed written as +-band. Through the grids' flat views at unsigned offsets
+    (no wraparound checks)."""
+    ny, nz = density.shape[1], density.shape[2]
+    bx, by, bz = hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
+    _sides(density, lo, hi, linear, side)
+    df, pf = density.reshape(-1), phi.reshape(-1)
+    one = np.uint64(1)
+    for a in prange(bx):
+        near = np.empty(bz, np.uint8)
+        for b in range(by):
+            at = np.uint64((a * by + b) * bz)
+            # the rows beside it (the row itself beyond the box)
+            xm = at - np.uint64(by * bz) if a > 0 else at
+            xp = at + np.uint64(by * bz) if a < bx - 1 else at
+            ym = at - np.uint64(bz) if b > 0 else at
+            yp = at + np.uint64(bz) if b < by - 1 else at
+            for c in range(np.uint64(bz)):
+                o = side[at + c]
+                near[c] = (side[xm + c] ^ o) | (side[xp + c] ^ o) | (side[ym + c] ^ o) \
+                    | (side[yp + c] ^ o)
+            for c in range(one, np.uint64(bz)):  # (k - 1, k + 1: within the row)
+                near[c] |= side[at + c - one] ^ side[at + c]
+            for c in range(np.uint64(bz - 1)):
+                near[c] |= side[at + c + one] ^ side[at + c]
+            crossed = np.uint8(0)
+            for c in range(np.uint64(bz)):
+                crossed |= near[c]
+            row = np.uint64(((lo[0] + a) * ny + lo[1] + b) * nz + lo[2])
+            if crossed == 0 and not keep_outside:  # (no seed in the row: +-band)
+                for c in range(np.uint64(bz)):
+                    pf[row + c] = band if side[at + c] != 0 else -band
+                continue
+            for c in range(np.uint64(bz)):
+                out = side[at + c] != 0
+                d = band
+                if near[c] != 0 or (keep_outside and out):  # (out: s > 0)
+                    s = _indicator(df[row + c], linear)
+                    if near[c] != 0 or s < 1.0:
+                        d = min(abs(s), 1.0)
+                pf[row + c] = d if out else -d
 
 
 @njit(parallel=True, cache=True)
@@ -482,6 +562,10 @@ def liquid_level_set_into(phi, density, lo, hi, band, fit="splat", thin=False, s
     hi = np.asarray(hi, np.int64)
     shape = tuple(int(x) for x in np.maximum(hi - lo, 0))
     if min(shape) <= 0:
+        return None if defer else phi
+    if not sweep:  # (the seeds alone: one pass, no box buffers)
+        _surface_phi(density, lo, hi, fit == "linear", float(band), bool(thin), phi,
+                     np.empty(shape[0] * shape[1] * shape[2], np.uint8))
         return None if defer else phi
     ind = np.empty(shape)
     _box_indicator(density, lo, hi, fit == "linear", ind)
