@@ -130,6 +130,53 @@ def _sorted_particles(rng, n, shape, dx, lo, hi):
     return pos, vel, key, start
 
 
+def test_the_kept_pressure_grid_is_the_last_solve_on_the_grid():
+    """``p_prev`` is rewritten in place every step (zeroed at the last system's cells, then
+    the scatter; rescaled at those cells alone): after each step it is the solve's
+    pressure on a zero grid, and a kept system's crop of it does not change."""
+    cfg = compose("simulate", ["scene=dam_break", "resolution=16", "frames=8"])
+    sim = build_simulation(cfg, capture={"p_prev"})
+    kept = []
+
+    def check(system, result, k):
+        np.testing.assert_array_equal(sim.p_prev, system.to_grid(result.p))
+        kept.append((system.extras["p_prev"], system.extras["p_prev"].copy()))
+
+    for _ in range(8):
+        sim.advance_frame(on_step=check)
+    assert len(kept) >= 8 and np.abs(kept[-1][1]).max() > 0
+    for crop, copy in kept:
+        np.testing.assert_array_equal(crop, copy)
+
+
+def test_the_kept_buffers_serve_boxes_of_every_shape():
+    """One ``SplatBuffers`` for a run of boxes of other shapes (growing, shrinking, along
+    each axis): each splat gives the reference's fields, and the store it views stays
+    zero, so that a box of another shape needs no new memory unless it is larger."""
+    rng = np.random.default_rng(12)
+    shape, dx = (24, 14, 12), 0.05
+    bufs = transfer.SplatBuffers()
+    stores = []
+    for lo, hi in (((2, 0, 1), (20, 9, 11)), ((2, 0, 1), (20, 12, 11)), ((4, 0, 0), (16, 6, 12)),
+                   ((0, 0, 0), (24, 14, 12)), ((3, 1, 2), (21, 10, 9)), ((0, 0, 0), (24, 14, 12))):
+        lo, hi = np.asarray(lo, np.int64), np.asarray(hi, np.int64)
+        pos = (lo + 1 + rng.random((3000, 3)) * (hi - lo - 2)) * dx  # (a cell inside the box)
+        pos = np.minimum(pos, np.array(shape) * dx - 1e-9)
+        vel = rng.standard_normal(pos.shape)
+        key = np.empty(len(pos), np.int64)
+        transfer.cell_keys(pos, dx, np.array(shape, np.int64), key)
+        start, order = transfer.cell_order(key, lo, hi)
+        ref = _outputs(shape)
+        transfer.p2g_serial(pos, vel, dx, shape, lo, hi, ref)
+        new = _outputs(shape)
+        transfer.p2g_ordered(pos, vel, start, order, dx, shape, lo, hi, new, buffers=bufs)
+        for a, b in zip(ref, new):
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
+        assert all(not np.any(x) for x in bufs._store)
+        stores.append([x.ctypes.data for x in bufs._store])
+    assert stores[-1] == stores[3]  # (the largest box came before: the same memory)
+
+
 def test_unsorted_p2g_in_the_last_sorts_chunks_equals_reference():
     """Between sorts the fast path splats the particles in storage order, in the index
     ranges of the last sort's chunks (``p2g_chunks``): after the particles have moved a

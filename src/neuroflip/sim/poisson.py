@@ -441,6 +441,23 @@ def scatter_to_grid(x, cells, out):
 
 
 @njit(parallel=True, cache=True)
+def scale_at_cells(grid, cells, factor):
+    """grid *= factor at the cells (n, 3) alone (where the grid may be nonzero)."""
+    for c in prange(cells.shape[0]):
+        grid[cells[c, 0], cells[c, 1], cells[c, 2]] *= factor
+
+
+@njit(parallel=True, cache=True)
+def rescatter_to_grid(x, cells, old_cells, out):
+    """``out``, zero but at ``old_cells``, becomes x at ``cells`` and zero elsewhere: the
+    old cells zeroed, then the scatter (``to_grid`` into a kept grid, with no new grid)."""
+    for c in prange(old_cells.shape[0]):
+        out[old_cells[c, 0], old_cells[c, 1], old_cells[c, 2]] = 0.0
+    for c in prange(cells.shape[0]):
+        out[cells[c, 0], cells[c, 1], cells[c, 2]] = x[c]
+
+
+@njit(parallel=True, cache=True)
 def gather_from_grid(grid, cells, out):
     for c in prange(cells.shape[0]):
         out[c] = grid[cells[c, 0], cells[c, 1], cells[c, 2]]

@@ -79,7 +79,10 @@ class Simulation:
         # (meshes, renders, benches) use them. The fast path's step sweeps what the first
         # two need (``phi_sweep``) and ``phi`` sweeps the rest when it is read.
         self._phi_pending = False
+        # the last solve's pressure on the grid (kept from step to step: nonzero only at
+        # the cells of ``_p_cells``, the last system's FLUID cells)
         self.p_prev = np.zeros(shape)
+        self._p_cells = np.zeros((0, 3), np.int32)
         self.dt_prev = None
         self.solid_sdf = (levelset.solid_distance(init.solid, params.band) * self.dx
                           if self.has_obstacles else None)
@@ -362,8 +365,8 @@ class Simulation:
         # neighbours (but at the grid's own sides, beyond which lies SOLID or AIR)
         need = self.capture
         sl = boundary.box_slices(self.lo, self.hi)
-        if "p_prev" in need:
-            s.extras["p_prev"] = self.p_prev[sl]
+        if "p_prev" in need:  # (a copy: the next step rewrites the grid in place)
+            s.extras["p_prev"] = self.p_prev[sl].copy()
         if "phi" in need:
             s.extras["phi"] = self._phi[sl]
         if "u_star" in need:
@@ -416,7 +419,8 @@ class Simulation:
 
     def _project(self, system, result):
         poisson.apply_pressure_gradient(system, result.p, *self.u, self.open_mask)
-        self.p_prev = system.to_grid(result.p)
+        poisson.rescatter_to_grid(result.p, system.cells, self._p_cells, self.p_prev)
+        self._p_cells = system.cells
 
     def _volume_displacement(self, system):
         """sim.volume_mode=position: the particles' displacement (m, on the faces) that
@@ -573,8 +577,8 @@ class Simulation:
         """One FLIP step of dt seconds (Algorithm 1 of the paper, solve at line 7);
         ``frame_end``: whether it ends a frame (advance_frame says; sim.volume_every=frame
         corrects the volume on those steps only)."""
-        if self.dt_prev:
-            self.p_prev *= (dt / self.dt_prev) ** 2  # p_hat scales with dt^2
+        if self.dt_prev:  # p_hat scales with dt^2 (at the cells where it is nonzero)
+            poisson.scale_at_cells(self.p_prev, self._p_cells, (dt / self.dt_prev) ** 2)
         with self._timed("p2g"):
             self._transfer_to_grid()
         with self._timed("mark"):

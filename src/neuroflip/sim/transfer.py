@@ -532,19 +532,29 @@ _NO_ORDER = np.zeros(0, np.int32)  # (p2g_sorted: the order the splat does not r
 
 
 class SplatBuffers:
-    """The box buffers of ``p2g_ordered``, kept from step to step: the reduction leaves
-    them zeroed, so a step whose box has the shape of the last one's needs no new
-    (zeroed) memory."""
+    """The box buffers of ``p2g_ordered``, kept from step to step. The reduction leaves
+    every entry zero (it zeroes what it reads, and the splat wrote nothing else), so
+    each buffer is the leading part of a flat zeroed store, viewed in the box's shape:
+    a box of another shape (the liquid's box changes on about a third of the steps) needs
+    new zeroed memory only when it is larger than any before."""
 
     def __init__(self):
         self.shape, self.arrays = None, None
+        self._store = [np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0),
+                       np.zeros(0, np.int32)]
+
+    def _view(self, at, shape):
+        size = int(np.prod(shape))
+        if self._store[at].shape[0] < size:  # (a little room to grow into)
+            self._store[at] = np.zeros(size + size // 4, self._store[at].dtype)
+        return self._store[at][:size].reshape(shape)
 
     def get(self, bx, by, bz):
         if self.shape != (bx, by, bz):
             self.shape = (bx, by, bz)
-            self.arrays = (np.zeros((bx + 1, by, bz, 2)), np.zeros((bx, by + 1, bz, 2)),
-                           np.zeros((bx, by, bz + 1, 2)), np.zeros((bx, by, bz)),
-                           np.zeros((bx, by, bz), np.int32))
+            self.arrays = tuple(self._view(at, shape) for at, shape in enumerate((
+                (bx + 1, by, bz, 2), (bx, by + 1, bz, 2), (bx, by, bz + 1, 2), (bx, by, bz),
+                (bx, by, bz))))
         return self.arrays
 
 
