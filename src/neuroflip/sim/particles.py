@@ -318,6 +318,19 @@ def _bounds(pos, T):
     return out
 
 
+@njit(cache=True)
+def total_bounds(bounds):
+    """The (min, max) (2, 3) over pieces' bounds (S, 2, 3) (``g2p_advect``'s)."""
+    out = np.empty((2, 3))
+    for a in range(3):
+        lo, hi = np.inf, -np.inf
+        for s in range(bounds.shape[0]):
+            lo = min(lo, bounds[s, 0, a])
+            hi = max(hi, bounds[s, 1, a])
+        out[0, a], out[1, a] = lo, hi
+    return out
+
+
 def active_box(pos, shape, dx, margin, bounds=None):
     """Cell index box [lo, hi) holding every particle plus ``margin`` cells, clipped to the
     grid; ``bounds`` (2, 3), the particles' (min, max), if already known."""

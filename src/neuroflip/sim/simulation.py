@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import time
 from collections import defaultdict
-from contextlib import contextmanager
 from dataclasses import replace
 
 import numba
@@ -42,6 +41,24 @@ def cell_centred_box(u, v, w, lo, hi, scale):
         0.5 * (v[i0:i1, j0 + 1:j1 + 1, k0:k1] + v[i0:i1, j0:j1, k0:k1]),
         0.5 * (w[i0:i1, j0:j1, k0 + 1:k1 + 1] + w[i0:i1, j0:j1, k0:k1]),
     ]) * scale
+
+
+class _StageTimer:
+    """``Simulation._timed``'s context: a plain class (a generator-based context manager
+    cost ~5 us a use in the step's eleven timed blocks)."""
+
+    __slots__ = ("ms", "stage", "t0")
+
+    def __init__(self, ms, stage):
+        self.ms, self.stage = ms, stage
+
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+
+    def __exit__(self, kind, value, tb):
+        if kind is None:  # (as the generator's: a block that raised adds nothing)
+            self.ms[self.stage] += (time.perf_counter() - self.t0) * 1e3
+        return False
 
 
 class Simulation:
@@ -118,8 +135,9 @@ class Simulation:
         # particles' (min, max), both written by the fused G2P + advection (the cells only
         # where the next P2G sorts: ``_keys_fresh`` says whether they are the particles'
         # cells now); spare (pos, vel, key) buffers for the reorder
+        self._shape = np.asarray(self.grid.shape, np.int64)  # (the kernels' grid shape)
         self._key = np.empty(self.pos.shape[0], np.int64)
-        transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64), self._key)
+        transfer.cell_keys(self.pos, self.dx, self._shape, self._key)
         self._keys_fresh = True
         self._bounds = None
         self._chunk_bounds = None  # the fused G2P's bounds per piece of P2G's chunks
@@ -176,11 +194,9 @@ class Simulation:
         self._phi = value
         self._phi_pending = False
 
-    @contextmanager
     def _timed(self, stage):
-        t0 = time.perf_counter()
-        yield
-        self.stage_ms[stage] += (time.perf_counter() - t0) * 1e3
+        """``with self._timed(stage):`` adds the block's wall time to ``stage_ms[stage]``."""
+        return _StageTimer(self.stage_ms, stage)
 
     def _update_box(self):
         old_lo, old_hi = self.lo, self.hi
@@ -273,8 +289,7 @@ class Simulation:
     def _ensure_keys(self):
         """The particles' cells into ``_key`` where the last G2P did not write them."""
         if not self._keys_fresh:
-            transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
-                               self._key)
+            transfer.cell_keys(self.pos, self.dx, self._shape, self._key)
             self._keys_fresh = True
 
     def _mark_cells(self):
@@ -522,8 +537,7 @@ class Simulation:
         if self.has_obstacles:
             particles.push_out_of_solids(self.pos, self.solid_sdf, self.dx, self.extent)
         if self.fast and self.has_obstacles:  # pushed particles may have changed cell
-            transfer.cell_keys(self.pos, self.dx, np.asarray(self.grid.shape, np.int64),
-                               self._key)
+            transfer.cell_keys(self.pos, self.dx, self._shape, self._key)
             self._keys_fresh = True
             self._bounds = None
             self._chunk_bounds = None  # (the pushed particles' bounds are not these)
@@ -534,7 +548,7 @@ class Simulation:
         same pass: no second one over the particles; obstacles push the particles out once,
         after both moves, where the reference path's rk2 ``_displace`` pushes after each)."""
         n = self.pos.shape[0]
-        gone = np.zeros(n, np.bool_)
+        gone = np.empty(n, np.bool_)  # (the pass writes every particle's)
         T = numba.get_num_threads()
         S = sched.PIECES_PER_THREAD * T
         cuts, per = particles.EQUAL_PIECES, 0
@@ -557,10 +571,10 @@ class Simulation:
         keys = not self.has_obstacles and self._sort_due(self._since_sort + 1)
         particles.g2p_advect(self.pos, self.vel, *self.u, *u_old, self.dx, dt,
                              self.params.flip_ratio, self.extent, self.open_mask, gone,
-                             self._key, np.asarray(self.grid.shape, np.int64), bounds, *extra,
+                             self._key, self._shape, bounds, *extra,
                              threads=T, cuts=cuts, keys=keys)
         self._keys_fresh = keys
-        self._bounds = np.stack([bounds[:, 0].min(axis=0), bounds[:, 1].max(axis=0)])
+        self._bounds = particles.total_bounds(bounds)
         self._chunk_bounds = (bounds, per) if per else None
         return gone
 

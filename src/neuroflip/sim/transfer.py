@@ -316,11 +316,19 @@ def chunk_cuts(start, edges, bshape):
     return start[edges * int(bshape[1] * bshape[2])]
 
 
+@njit(cache=True)
 def split_chunks(cuts, per):
     """The ranges ``cuts`` (``chunk_cuts``) each cut into ``per`` of about equal size, in
-    order: chunk c's pieces are c * per .. (c + 1) * per - 1 (``chunk_slabs_from_bounds``)."""
-    inner = cuts[:-1, None] + (np.diff(cuts)[:, None] * np.arange(per)) // per
-    return np.append(inner.ravel(), cuts[-1])
+    order: chunk c's pieces are c * per .. (c + 1) * per - 1 (``chunk_slabs_from_bounds``);
+    piece q of chunk c begins at cuts[c] + (cuts[c + 1] - cuts[c]) * q // per. (A compiled
+    loop: the step calls it every substep, where numpy's few small calls took 20-150 us.)"""
+    m = cuts.shape[0] - 1
+    out = np.empty(m * per + 1, np.int64)
+    for c in range(m):
+        for q in range(per):
+            out[c * per + q] = cuts[c] + ((cuts[c + 1] - cuts[c]) * q) // per
+    out[m * per] = cuts[m]
+    return out
 
 
 @njit(parallel=True, cache=True)
@@ -353,22 +361,27 @@ def _apart(slabs):
     return True
 
 
+@njit(cache=True)
 def chunk_slabs_from_bounds(bounds, per, dx, nx, lo):
     """``_chunk_slabs`` from the particles' (min, max) positions in pieces of the chunks
     (bounds (S, 2, 3), ``per`` pieces a chunk, in order: ``particles.g2p_advect`` with
     the chunks' ranges cut into ``per`` each): a particle's x-slab is ``cell_key``'s,
     int(x / dx) within the grid, which rises with x, so a chunk's first and last slabs
-    are those of its least and greatest x."""
+    are those of its least and greatest x; (1, 0) for a chunk with no particle. (A
+    compiled loop, as ``split_chunks``.)"""
     m = bounds.shape[0] // per
-    xlo = bounds[:m * per, 0, 0].reshape(m, per).min(axis=1)
-    xhi = bounds[:m * per, 1, 0].reshape(m, per).max(axis=1)
     slabs = np.empty((m, 2), np.int64)
-    full = xlo <= xhi
     inv = 1.0 / dx
-    slabs[:, 0] = np.where(full, np.clip(np.trunc(np.where(full, xlo, 0) * inv), 0, nx - 1)
-                           - lo[0], 1)
-    slabs[:, 1] = np.where(full, np.clip(np.trunc(np.where(full, xhi, 0) * inv), 0, nx - 1)
-                           - lo[0], 0)
+    for c in range(m):
+        xlo, xhi = np.inf, -np.inf
+        for q in range(c * per, (c + 1) * per):
+            xlo = min(xlo, bounds[q, 0, 0])
+            xhi = max(xhi, bounds[q, 1, 0])
+        if xlo <= xhi:
+            slabs[c, 0] = min(max(np.trunc(xlo * inv), 0.0), nx - 1.0) - lo[0]
+            slabs[c, 1] = min(max(np.trunc(xhi * inv), 0.0), nx - 1.0) - lo[0]
+        else:
+            slabs[c, 0], slabs[c, 1] = 1, 0
     return slabs
 
 
