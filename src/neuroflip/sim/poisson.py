@@ -56,15 +56,20 @@ def ghost_theta(phi_c, phi_n, theta_min):
 def _number_fluid_cells(flags, lo, hi, index):
     """FLUID cells of the box numbered in (i, j, k) order: their grid coordinates (n, 3)
     and the box-local index (-1 where not FLUID). Each x-slab counts its cells, a prefix
-    sum gives each slab its first number, and the slabs are numbered in parallel."""
+    sum gives each slab its first number, and the slabs are numbered in parallel. The
+    grids through their flat views at unsigned offsets (numba checks every signed index
+    for wraparound; the counting rows then vectorise)."""
     bx = max(hi[0] - lo[0], 0)
+    by, bz = max(hi[1] - lo[1], 0), max(hi[2] - lo[2], 0)
+    ny, nz = flags.shape[1], flags.shape[2]
+    ff, xf = flags.reshape(-1), index.reshape(-1)
     first = np.zeros(bx + 1, np.int64)
     for a in prange(bx):
         c = 0
-        for j in range(lo[1], hi[1]):
-            for k in range(lo[2], hi[2]):
-                if flags[lo[0] + a, j, k] == FLUID:
-                    c += 1
+        for b in range(by):
+            row = np.uint64(((lo[0] + a) * ny + lo[1] + b) * nz + lo[2])
+            for k in range(np.uint64(bz)):
+                c += 1 if ff[row + k] == FLUID else 0
         first[a + 1] = c
     for a in range(bx):
         first[a + 1] += first[a]
@@ -72,14 +77,16 @@ def _number_fluid_cells(flags, lo, hi, index):
     for a in prange(bx):
         m = first[a]
         i = lo[0] + a
-        for j in range(lo[1], hi[1]):
-            for k in range(lo[2], hi[2]):
-                if flags[i, j, k] == FLUID:
-                    index[a, j - lo[1], k - lo[2]] = m
-                    cells[m, 0], cells[m, 1], cells[m, 2] = i, j, k
+        for b in range(by):
+            row = np.uint64((i * ny + lo[1] + b) * nz + lo[2])
+            at = np.uint64((a * by + b) * bz)
+            for k in range(np.uint64(bz)):
+                if ff[row + k] == FLUID:
+                    xf[at + k] = m
+                    cells[m, 0], cells[m, 1], cells[m, 2] = i, lo[1] + b, lo[2] + np.int64(k)
                     m += 1
                 else:
-                    index[a, j - lo[1], k - lo[2]] = -1
+                    xf[at + k] = -1
     return cells
 
 
@@ -177,10 +184,21 @@ def _components(nbr, touches_air):
 
 @njit(parallel=True, cache=True)
 def _divergence(u, v, w, cells, scale, out):
+    """scale times each cell's face-velocity divergence (the faces' differences summed in
+    the order u, v, w), through the grids' flat views at unsigned offsets (no
+    wraparound checks)."""
+    ny, nz = u.shape[1], u.shape[2]
+    uf, vf, wf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
+    su, sv0, sv1, sw0, sw1 = (np.uint64(ny * nz), np.uint64((ny + 1) * nz), np.uint64(nz),
+                              np.uint64(ny * (nz + 1)), np.uint64(nz + 1))
+    one = np.uint64(1)
     for c in prange(cells.shape[0]):
-        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
-        out[c] = scale * (u[i + 1, j, k] - u[i, j, k] + v[i, j + 1, k] - v[i, j, k]
-                          + w[i, j, k + 1] - w[i, j, k])
+        i, j, k = np.uint64(cells[c, 0]), np.uint64(cells[c, 1]), np.uint64(cells[c, 2])
+        qu = i * su + j * np.uint64(nz) + k
+        qv = i * sv0 + j * sv1 + k
+        qw = i * sw0 + j * sw1 + k
+        out[c] = scale * (uf[qu + su] - uf[qu] + vf[qv + sv1] - vf[qv]
+                          + wf[qw + one] - wf[qw])
 
 
 @njit(parallel=True, cache=True)
@@ -188,9 +206,13 @@ def _volume_source(source, cells, density, touches_air, stiffness):
     """source = stiffness * (f - 1), f the particles' volume fraction (d_hat -= source):
     overfull cells (f > 1) then expand and, inside the liquid, underfull ones contract.
     Cells at the surface are underfull by nature (partly filled): only their excess
-    counts."""
+    counts. (The grid through its flat view at unsigned offsets.)"""
+    ny, nz = density.shape[1], density.shape[2]
+    df = density.reshape(-1)
     for c in prange(cells.shape[0]):
-        e = density[cells[c, 0], cells[c, 1], cells[c, 2]] - 1.0
+        q = (np.uint64(cells[c, 0]) * np.uint64(ny) + np.uint64(cells[c, 1])) * np.uint64(nz) \
+            + np.uint64(cells[c, 2])
+        e = df[q] - 1.0
         source[c] = stiffness * e if (e > 0.0 or not touches_air[c]) else 0.0
 
 
@@ -607,6 +629,12 @@ class PoissonSystem:
         return v, c.astype(np.int64), np.cumsum(indptr)
 
 
+def _c_order(*grids):
+    """The grids as C-ordered arrays (themselves where they are: the kernels read flat
+    views)."""
+    return tuple(np.ascontiguousarray(g) for g in grids)
+
+
 def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho, phi=None,
              theta_min=THETA_MIN, density=None, stiffness=0.0,
              volume_mode="velocity") -> PoissonSystem:
@@ -621,7 +649,7 @@ def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho, phi=None,
     lo = np.asarray(lo, np.int64)
     hi = np.asarray(hi, np.int64)
     index = np.empty(tuple(np.maximum(hi - lo, 0)), np.int32)
-    cells = _number_fluid_cells(flags, lo, hi, index)
+    cells = _number_fluid_cells(np.ascontiguousarray(flags), lo, hi, index)
     n = cells.shape[0]
     nbr = np.empty((n, 6), np.int32)
     diag = np.empty(n)
@@ -632,11 +660,12 @@ def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho, phi=None,
     singular = ~has_air
     counts = np.bincount(label, minlength=singular.shape[0]).astype(np.float64)
     d_hat = np.empty(n)
-    _divergence(u, v, w, cells, dt / dx, d_hat)
+    _divergence(*_c_order(u, v, w), cells, dt / dx, d_hat)
     source = NO_SOURCE
     if density is not None and stiffness > 0:
         source = np.empty(n)
-        _volume_source(source, cells, density, touches_air, float(stiffness))
+        _volume_source(source, cells, np.ascontiguousarray(density), touches_air,
+                       float(stiffness))
         if volume_mode == "velocity":
             d_hat -= source
     if singular.any():
@@ -687,7 +716,7 @@ def operator_tables(flags, open_mask, diag_grid=None):
     lo = np.zeros(3, np.int64)
     hi = np.array(flags.shape, np.int64)
     index = np.empty(flags.shape, np.int32)
-    cells = _number_fluid_cells(flags, lo, hi, index)
+    cells = _number_fluid_cells(np.ascontiguousarray(flags), lo, hi, index)
     n = cells.shape[0]
     nbr = np.empty((n, 6), np.int32)
     diag = np.empty(n)
@@ -738,7 +767,7 @@ def apply_displacement_gradient(system: PoissonSystem, q_hat, u, v, w, open_mask
 def divergence(system: PoissonSystem, u, v, w) -> np.ndarray:
     """div u (1/s) per FLUID cell of the system."""
     out = np.empty(system.n)
-    _divergence(u, v, w, system.cells, 1.0 / system.dx, out)
+    _divergence(*_c_order(u, v, w), system.cells, 1.0 / system.dx, out)
     return out
 
 
