@@ -491,14 +491,21 @@ def test_gradient_over_fluid_cells_is_the_box_loops(scene):
     s = sim.last_system
     assert s.ghost_phi.size and s.n > 50
     p = np.random.default_rng(2).standard_normal(s.n)
+    args = (s.index, p, s.lo, 0.7, s.flags, sim.open_mask, s.ghost_phi, s.theta_min)
+    want = []
     for axis in range(3):
         base = np.random.default_rng(axis).standard_normal(sim.u[axis].shape)
         a, b = base.copy(), base.copy()
-        args = (s.index, p, s.lo, 0.7, s.flags, sim.open_mask, s.ghost_phi, s.theta_min)
         poisson._apply_gradient(a, axis, *args)
         poisson._apply_gradient_fluid(b, axis, s.cells, s.nbr, *args)
         np.testing.assert_array_equal(b, a)
         assert not np.array_equal(a, base)
+        want.append(a)
+    # the three grids in one pass over the cells (the projection's call)
+    got = [np.random.default_rng(axis).standard_normal(sim.u[axis].shape) for axis in range(3)]
+    poisson._apply_gradient_cells(*got, s.cells, s.nbr, *args)
+    for a, b in zip(want, got):
+        np.testing.assert_array_equal(b, a)
 
 
 def test_extrapolation_in_one_call_equals_layer_by_layer():

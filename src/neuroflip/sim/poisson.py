@@ -428,6 +428,28 @@ def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask, phi
                                   open_mask, phi, ghost, theta_min)
 
 
+@njit(inline="always", cache=True)
+def _cell_faces(vel, vf, s0, s1, axis, c, i, j, k, n, cells, nbr, p_grid_index, p, lo, scale,
+                flags, open_mask, phi, ghost, theta_min):
+    """FLUID cell c's faces of ``_apply_gradient_fluid`` on one axis: its low face, and its
+    high face where the cell beyond is not FLUID. The plain difference through the flat
+    view vf (strides s0, s1, 1) at an unsigned offset; the others through the box loop's
+    face."""
+    left = nbr[c, 2 * axis]
+    if left >= 0:
+        q = np.uint64(i) * s0 + np.uint64(j) * s1 + np.uint64(k)
+        vf[q] -= scale * (p[c] - p[left])
+    else:
+        _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags,
+                          open_mask, phi, ghost, theta_min)
+    if nbr[c, 2 * axis + 1] < 0:
+        hi_i = i + 1 if axis == 0 else i
+        hi_j = j + 1 if axis == 1 else j
+        hi_k = k + 1 if axis == 2 else k
+        _gradient_at_face(vel, axis, hi_i, hi_j, hi_k, n, p_grid_index, p, lo, scale,
+                          flags, open_mask, phi, ghost, theta_min)
+
+
 @njit(parallel=True, cache=True)
 def _apply_gradient_fluid(vel, axis, cells, nbr, p_grid_index, p, lo, scale, flags, open_mask,
                           phi, theta_min):
@@ -436,24 +458,36 @@ def _apply_gradient_fluid(vel, axis, cells, nbr, p_grid_index, p, lo, scale, fla
     beyond is not FLUID (else that cell's low face). A face between two FLUID cells
     (``nbr``) is the plain difference; the others (walls, obstacles, open sides, the
     surface) go through the box loop's face. Every face once, the same arithmetic: the
-    same velocities, 5x faster than the box loop here."""
+    same velocities, 5x faster than the box loop here. (vel C-ordered.)"""
     n = flags.shape[axis]
     ghost = phi.size > 0
-    lo_d, hi_d = 2 * axis, 2 * axis + 1
+    vf = vel.reshape(-1)
+    s0, s1 = np.uint64(vel.shape[1] * vel.shape[2]), np.uint64(vel.shape[2])
+    for c in prange(cells.shape[0]):
+        _cell_faces(vel, vf, s0, s1, axis, c, cells[c, 0], cells[c, 1], cells[c, 2], n, cells,
+                    nbr, p_grid_index, p, lo, scale, flags, open_mask, phi, ghost, theta_min)
+
+
+@njit(parallel=True, cache=True)
+def _apply_gradient_cells(u, v, w, cells, nbr, p_grid_index, p, lo, scale, flags, open_mask,
+                          phi, theta_min):
+    """``_apply_gradient_fluid`` on the three face grids in one pass over the FLUID cells
+    (one launch, the cells and their pressures read once; each grid's faces as its own
+    call changes them). (u, v, w C-ordered.)"""
+    ghost = phi.size > 0
+    uf, vf, wf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
+    su0, su1 = np.uint64(u.shape[1] * u.shape[2]), np.uint64(u.shape[2])
+    sv0, sv1 = np.uint64(v.shape[1] * v.shape[2]), np.uint64(v.shape[2])
+    sw0, sw1 = np.uint64(w.shape[1] * w.shape[2]), np.uint64(w.shape[2])
+    nx, ny, nz = flags.shape
     for c in prange(cells.shape[0]):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
-        left = nbr[c, lo_d]
-        if left >= 0:
-            vel[i, j, k] -= scale * (p[c] - p[left])
-        else:
-            _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags,
-                              open_mask, phi, ghost, theta_min)
-        if nbr[c, hi_d] < 0:
-            hi_i = i + 1 if axis == 0 else i
-            hi_j = j + 1 if axis == 1 else j
-            hi_k = k + 1 if axis == 2 else k
-            _gradient_at_face(vel, axis, hi_i, hi_j, hi_k, n, p_grid_index, p, lo, scale,
-                              flags, open_mask, phi, ghost, theta_min)
+        _cell_faces(u, uf, su0, su1, 0, c, i, j, k, nx, cells, nbr, p_grid_index, p, lo,
+                    scale, flags, open_mask, phi, ghost, theta_min)
+        _cell_faces(v, vf, sv0, sv1, 1, c, i, j, k, ny, cells, nbr, p_grid_index, p, lo,
+                    scale, flags, open_mask, phi, ghost, theta_min)
+        _cell_faces(w, wf, sw0, sw1, 2, c, i, j, k, nz, cells, nbr, p_grid_index, p, lo,
+                    scale, flags, open_mask, phi, ghost, theta_min)
 
 
 @njit(parallel=True, cache=True)
@@ -747,21 +781,18 @@ def assemble_from_divergence(flags, d_hat_grid, open_mask, dt=1.0, dx=1.0, rho=1
 
 def apply_pressure_gradient(system: PoissonSystem, p_hat, u, v, w, open_mask):
     """u_til -= p_hat_right - p_hat_left, i.e. u -= (dx / dt) * (p_hat_r - p_hat_l) in m/s."""
-    scale = system.dx / system.dt
-    for axis, vel in enumerate((u, v, w)):
-        _apply_gradient_fluid(vel, axis, system.cells, system.nbr, system.index, p_hat,
-                              system.lo, scale, system.flags, open_mask, system.ghost_phi,
-                              system.theta_min)
+    _apply_gradient_cells(u, v, w, system.cells, system.nbr, system.index, p_hat, system.lo,
+                          system.dx / system.dt, system.flags, open_mask, system.ghost_phi,
+                          system.theta_min)
 
 
 def apply_displacement_gradient(system: PoissonSystem, q_hat, u, v, w, open_mask):
     """The position correction's face displacements (m): ``u -= dx * (q_r - q_l)``, what
     ``apply_pressure_gradient`` would move the liquid by in one step of dt, for q_hat
     solving the system with the volume source alone (sim.volume_mode=position)."""
-    for axis, vel in enumerate((u, v, w)):
-        _apply_gradient_fluid(vel, axis, system.cells, system.nbr, system.index, q_hat,
-                              system.lo, system.dx, system.flags, open_mask, system.ghost_phi,
-                              system.theta_min)
+    _apply_gradient_cells(u, v, w, system.cells, system.nbr, system.index, q_hat, system.lo,
+                          system.dx, system.flags, open_mask, system.ghost_phi,
+                          system.theta_min)
 
 
 def divergence(system: PoissonSystem, u, v, w) -> np.ndarray:
