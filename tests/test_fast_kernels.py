@@ -595,6 +595,29 @@ def test_extrapolation_unfinished_where_the_unreached_faces_are_zero():
                     assert b_valid.max() <= layers + 1
 
 
+def test_the_walls_in_one_call_are_the_three_calls():
+    """Without obstacles, ``enforce_walls`` sets the wall faces of the three grids as
+    three ``enforce_solid_faces`` calls do: boxes at and away from the walls, closed and
+    open sides."""
+    rng = np.random.default_rng(21)
+    shape = (9, 7, 8)
+    flags = np.full(shape, boundary.AIR, np.uint8)
+    written = 0
+    for lo, hi in (((0, 0, 0), shape), ((1, 0, 2), (9, 5, 8)), ((2, 1, 1), (7, 6, 7))):
+        lo, hi = np.asarray(lo, np.int64), np.asarray(hi, np.int64)
+        for open_mask in (np.zeros(6, np.uint8), np.array([0, 1, 0, 0, 1, 0], np.uint8)):
+            grids = [rng.standard_normal([n + (a == d) for d, n in enumerate(shape)])
+                     for a in range(3)]
+            want = [g.copy() for g in grids]
+            for a in range(3):
+                boundary.enforce_solid_faces(want[a], a, flags, lo, hi, open_mask, False, 0.25)
+            boundary.enforce_walls(*grids, lo, hi, open_mask, 0.25)
+            for a, b in zip(want, grids):
+                np.testing.assert_array_equal(b, a)
+                written += int(np.sum(b == 0.25))
+    assert written > 100
+
+
 def test_box_difference_is_exact():
     rng = np.random.default_rng(11)
     for _ in range(50):

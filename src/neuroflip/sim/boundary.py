@@ -394,6 +394,35 @@ def _add_to_box(vel, axis, lo, hi, dv):
                 vf[row + k] += dv
 
 
+@njit(cache=True)
+def enforce_walls(u, v, w, lo, hi, open_mask, solid_velocity):
+    """``enforce_solid_faces`` without obstacles on the three face grids in one call: the
+    wall planes of each axis inside the box (one compiled loop, no parallel launch: a few
+    thousand faces, where the three calls' slice assignments cost ~30 us each)."""
+    for axis in range(3):
+        vel = u if axis == 0 else (v if axis == 1 else w)
+        n = vel.shape[axis] - 1
+        i1 = hi[0] + (1 if axis == 0 else 0)
+        j1 = hi[1] + (1 if axis == 1 else 0)
+        k1 = hi[2] + (1 if axis == 2 else 0)
+        for side in range(2):
+            idx = 0 if side == 0 else n
+            if open_mask[2 * axis + side] != 0:
+                continue
+            if axis == 0 and lo[0] <= idx < i1:
+                for j in range(lo[1], j1):
+                    for k in range(lo[2], k1):
+                        vel[idx, j, k] = solid_velocity
+            elif axis == 1 and lo[1] <= idx < j1:
+                for i in range(lo[0], i1):
+                    for k in range(lo[2], k1):
+                        vel[i, idx, k] = solid_velocity
+            elif axis == 2 and lo[2] <= idx < k1:
+                for i in range(lo[0], i1):
+                    for j in range(lo[1], j1):
+                        vel[i, j, idx] = solid_velocity
+
+
 def add_body_force(vel, axis, lo, hi, dv):
     """Add dv (m/s) to every face of one component inside the box."""
     if dv != 0.0:

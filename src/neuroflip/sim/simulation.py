@@ -351,6 +351,9 @@ class Simulation:
 
     def _enforce_boundaries(self, u=None):
         u = self.u if u is None else u
+        if not self.has_obstacles:  # (the wall planes alone: one call for the three grids)
+            boundary.enforce_walls(*u, self.lo, self.hi, self.open_mask, 0.0)
+            return
         for a in range(3):
             boundary.enforce_solid_faces(u[a], a, self.flags, self.lo, self.hi,
                                          self.open_mask, self.has_obstacles, 0.0)
