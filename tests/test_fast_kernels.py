@@ -595,6 +595,24 @@ def test_extrapolation_unfinished_where_the_unreached_faces_are_zero():
                     assert b_valid.max() <= layers + 1
 
 
+def test_the_box_faces_copy_is_the_slice_copy():
+    """``copy_box_faces`` (FLIP's u_old) copies each grid's box faces, as numpy's slices of
+    ``box_slices`` do, and nothing beyond them."""
+    rng = np.random.default_rng(23)
+    shape = (9, 7, 8)
+    for lo, hi in (((0, 0, 0), shape), ((1, 0, 2), (9, 5, 8)), ((2, 1, 1), (7, 6, 7))):
+        lo, hi = np.asarray(lo, np.int64), np.asarray(hi, np.int64)
+        src = [rng.standard_normal([n + (a == d) for d, n in enumerate(shape)])
+               for a in range(3)]
+        got = [np.full_like(g, 7.0) for g in src]
+        want = [np.full_like(g, 7.0) for g in src]
+        boundary.copy_box_faces(*src, *got, lo, hi)
+        for a in range(3):
+            sl = boundary.box_slices(lo, hi, a)
+            want[a][sl] = src[a][sl]
+            np.testing.assert_array_equal(got[a], want[a])
+
+
 def test_the_walls_in_one_call_are_the_three_calls():
     """Without obstacles, ``enforce_walls`` sets the wall faces of the three grids as
     three ``enforce_solid_faces`` calls do: boxes at and away from the walls, closed and

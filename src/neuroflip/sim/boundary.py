@@ -394,6 +394,27 @@ def _add_to_box(vel, axis, lo, hi, dv):
                 vf[row + k] += dv
 
 
+@njit(parallel=True, cache=True)
+def copy_box_faces(u, v, w, uo, vo, wo, lo, hi):
+    """(uo, vo, wo)[box faces] = (u, v, w)[box faces] (each grid's faces one past hi along
+    its axis included): the three copies in one launch, the box's rows in parallel through
+    flat views (numpy's slice copies ran on one thread)."""
+    ni = hi[0] - lo[0] + 1
+    for t in prange(3 * ni):
+        a, i = t // ni, lo[0] + t % ni
+        src = u if a == 0 else (v if a == 1 else w)
+        dst = uo if a == 0 else (vo if a == 1 else wo)
+        if i >= hi[0] + (1 if a == 0 else 0):
+            continue
+        ny, nz = src.shape[1], src.shape[2]
+        sf, df = src.reshape(-1), dst.reshape(-1)
+        k0, k1 = np.uint64(lo[2]), np.uint64(hi[2] + (1 if a == 2 else 0))
+        for j in range(lo[1], hi[1] + (1 if a == 1 else 0)):
+            row = np.uint64((i * ny + j) * nz)
+            for k in range(k0, k1):
+                df[row + k] = sf[row + k]
+
+
 @njit(cache=True)
 def enforce_walls(u, v, w, lo, hi, open_mask, solid_velocity):
     """``enforce_solid_faces`` without obstacles on the three face grids in one call: the

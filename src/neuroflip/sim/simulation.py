@@ -344,9 +344,7 @@ class Simulation:
             return [a.copy() for a in self.u]
         if self._u_old is None:
             self._u_old = [np.zeros_like(a) for a in self.u]
-        for a in range(3):
-            sl = boundary.box_slices(self.lo, self.hi, a)
-            self._u_old[a][sl] = self.u[a][sl]
+        boundary.copy_box_faces(*self.u, *self._u_old, self.lo, self.hi)
         return self._u_old
 
     def _enforce_boundaries(self, u=None):
