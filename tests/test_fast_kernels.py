@@ -804,6 +804,21 @@ def test_a_network_gets_the_inside_and_a_frame_record_every_distance():
     assert build_simulation(nn, capture={"phi"}).phi_sweep is True
 
 
+def test_the_city_block_transform_is_scipys():
+    """``_city_block`` (row against row, flat views) is the taxicab distance to the nearest
+    seed, as scipy's chamfer transform gives it, on boxes of every thin and thick shape."""
+    from scipy.ndimage import distance_transform_cdt
+
+    rng = np.random.default_rng(19)
+    for shape in ((11, 9, 13), (1, 7, 5), (6, 1, 9), (5, 8, 1), (17, 12, 10)):
+        seeds = rng.random(shape) < 0.03
+        seeds.flat[rng.integers(seeds.size)] = True
+        big = sum(shape) + 1
+        far = np.where(seeds, 0, big).astype(np.int32)
+        levelset._city_block(far)
+        np.testing.assert_array_equal(far, distance_transform_cdt(~seeds, metric="taxicab"))
+
+
 def test_the_inside_sweep_is_the_full_sweep_inside():
     """sweep="inside" gives the full sweep's distances, bit for bit, at every cell inside
     the liquid and at the seeds beside the surface; +band at the other cells outside."""

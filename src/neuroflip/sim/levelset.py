@@ -211,6 +211,30 @@ def _sides(density, lo, hi, linear, side):
                 side[at + c] = np.uint8(1) if _outside(df[row + c], linear) else np.uint8(0)
 
 
+@njit(inline="always", cache=True)
+def _row_near(side, at, a, b, bx, by, bz, near):
+    """For box row (a, b) of the flat sides (row at offset ``at``), near[k] = 1 where a
+    box neighbour of cell k lies on the other side, else 0; returns whether any does. In
+    loops without branches: a row beyond the box is the row itself (the same side)."""
+    one = np.uint64(1)
+    xm = at - np.uint64(by * bz) if a > 0 else at
+    xp = at + np.uint64(by * bz) if a < bx - 1 else at
+    ym = at - np.uint64(bz) if b > 0 else at
+    yp = at + np.uint64(bz) if b < by - 1 else at
+    for c in range(np.uint64(bz)):
+        o = side[at + c]
+        near[c] = (side[xm + c] ^ o) | (side[xp + c] ^ o) | (side[ym + c] ^ o) \
+            | (side[yp + c] ^ o)
+    for c in range(one, np.uint64(bz)):  # (k - 1, k + 1: within the row)
+        near[c] |= side[at + c - one] ^ side[at + c]
+    for c in range(np.uint64(bz - 1)):
+        near[c] |= side[at + c + one] ^ side[at + c]
+    crossed = np.uint8(0)
+    for c in range(np.uint64(bz)):
+        crossed |= near[c]
+    return crossed != 0
+
+
 @njit(parallel=True, cache=True)
 def _surface_phi(density, lo, hi, linear, band, keep_outside, phi, side):
     """``signed_distance_box(sweep=False)`` of ``_box_indicator``'s indicator from the
@@ -226,29 +250,13 @@ def _surface_phi(density, lo, hi, linear, band, keep_outside, phi, side):
     bx, by, bz = hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]
     _sides(density, lo, hi, linear, side)
     df, pf = density.reshape(-1), phi.reshape(-1)
-    one = np.uint64(1)
     for a in prange(bx):
         near = np.empty(bz, np.uint8)
         for b in range(by):
             at = np.uint64((a * by + b) * bz)
-            # the rows beside it (the row itself beyond the box)
-            xm = at - np.uint64(by * bz) if a > 0 else at
-            xp = at + np.uint64(by * bz) if a < bx - 1 else at
-            ym = at - np.uint64(bz) if b > 0 else at
-            yp = at + np.uint64(bz) if b < by - 1 else at
-            for c in range(np.uint64(bz)):
-                o = side[at + c]
-                near[c] = (side[xm + c] ^ o) | (side[xp + c] ^ o) | (side[ym + c] ^ o) \
-                    | (side[yp + c] ^ o)
-            for c in range(one, np.uint64(bz)):  # (k - 1, k + 1: within the row)
-                near[c] |= side[at + c - one] ^ side[at + c]
-            for c in range(np.uint64(bz - 1)):
-                near[c] |= side[at + c + one] ^ side[at + c]
-            crossed = np.uint8(0)
-            for c in range(np.uint64(bz)):
-                crossed |= near[c]
+            crossed = _row_near(side, at, a, b, bx, by, bz, near)
             row = np.uint64(((lo[0] + a) * ny + lo[1] + b) * nz + lo[2])
-            if crossed == 0 and not keep_outside:  # (no seed in the row: +-band)
+            if not crossed and not keep_outside:  # (no seed in the row: +-band)
                 for c in range(np.uint64(bz)):
                     pf[row + c] = band if side[at + c] != 0 else -band
                 continue
@@ -266,60 +274,82 @@ def _surface_phi(density, lo, hi, linear, band, keep_outside, phi, side):
 def _seed_box(ind, band, keep_outside, dist, state, far):
     """``_seed_from_indicator`` on box-local arrays: dist (padded by one cell, filled with
     band), state 1 = seed (frozen), 0 = to sweep; ``far`` starts as the city-block
-    distance to the nearest seed (0 at seeds, a large number elsewhere)."""
+    distance to the nearest seed (0 at seeds, a large number elsewhere). The sides
+    (ind > 0) first, then each row's neighbours compared as ``_surface_phi`` compares them
+    (``_row_near``), through flat views at unsigned offsets."""
     bx, by, bz = ind.shape
     big = bx + by + bz + 1
-    for i in prange(bx):
-        for j in range(by):
-            for k in range(bz):
-                s = ind[i, j, k]
-                out = s > 0.0
-                near = False
-                if i > 0 and (ind[i - 1, j, k] > 0.0) != out:
-                    near = True
-                elif i < bx - 1 and (ind[i + 1, j, k] > 0.0) != out:
-                    near = True
-                elif j > 0 and (ind[i, j - 1, k] > 0.0) != out:
-                    near = True
-                elif j < by - 1 and (ind[i, j + 1, k] > 0.0) != out:
-                    near = True
-                elif k > 0 and (ind[i, j, k - 1] > 0.0) != out:
-                    near = True
-                elif k < bz - 1 and (ind[i, j, k + 1] > 0.0) != out:
-                    near = True
-                if near or (keep_outside and 0.0 < s < 1.0):
-                    dist[i + 1, j + 1, k + 1] = min(abs(s), 1.0)
-                    state[i, j, k] = 1
-                    far[i, j, k] = 0
+    tf, sf, ff, df = ind.reshape(-1), state.reshape(-1), far.reshape(-1), dist.reshape(-1)
+    dy, dz = dist.shape[1], dist.shape[2]
+    side = np.empty(bx * by * bz, np.uint8)
+    for a in prange(bx):
+        for q in range(np.uint64(a * by * bz), np.uint64((a + 1) * by * bz)):
+            side[q] = np.uint8(1) if tf[q] > 0.0 else np.uint8(0)
+    for a in prange(bx):
+        near = np.empty(bz, np.uint8)
+        for b in range(by):
+            at = np.uint64((a * by + b) * bz)
+            _row_near(side, at, a, b, bx, by, bz, near)
+            pad = np.uint64(((a + 1) * dy + b + 1) * dz + 1)
+            for c in range(np.uint64(bz)):
+                s = tf[at + c]
+                if near[c] != 0 or (keep_outside and 0.0 < s < 1.0):
+                    df[pad + c] = min(abs(s), 1.0)
+                    sf[at + c] = 1
+                    ff[at + c] = 0
                 else:
-                    dist[i + 1, j + 1, k + 1] = band
-                    state[i, j, k] = 0
-                    far[i, j, k] = big
+                    df[pad + c] = band
+                    sf[at + c] = 0
+                    ff[at + c] = big
+
+
+@njit(inline="always", cache=True)
+def _relax_row(a, b, one):
+    """a[k] = min(a[k], b[k] + 1) over two rows of one length (int32 throughout: a vector
+    loop, which the int64 sums of mixed widths were not)."""
+    for k in range(a.shape[0]):
+        x = b[k] + one
+        if x < a[k]:
+            a[k] = x
 
 
 @njit(parallel=True, cache=True)
 def _city_block(far):
     """City-block distance transform in place (separable: one forward and one backward
-    pass along each axis)."""
+    pass along each axis). The passes along i and j run row against row (each k of a row
+    is its own scan: the same minima in any order of the k's), as vector loops over
+    contiguous rows; the scans along k hold their last value in a register (no
+    store-to-load chain). int32 sums (far is int32)."""
     bx, by, bz = far.shape
-    for j in prange(by):  # (along i: the k-rows of one j, contiguous, as vector loops)
+    f = far.reshape(-1)
+    s0, s1 = by * bz, bz
+    one = np.int32(1)
+    for j in prange(by):  # (along i: the k-rows of one j)
         for i in range(1, bx):
-            for k in range(bz):
-                far[i, j, k] = min(far[i, j, k], far[i - 1, j, k] + 1)
+            q = i * s0 + j * s1
+            _relax_row(f[q:q + bz], f[q - s0:q - s0 + bz], one)
         for i in range(bx - 2, -1, -1):
-            for k in range(bz):
-                far[i, j, k] = min(far[i, j, k], far[i + 1, j, k] + 1)
+            q = i * s0 + j * s1
+            _relax_row(f[q:q + bz], f[q + s0:q + s0 + bz], one)
     for i in prange(bx):
-        for k in range(bz):
-            for j in range(1, by):
-                far[i, j, k] = min(far[i, j, k], far[i, j - 1, k] + 1)
-            for j in range(by - 2, -1, -1):
-                far[i, j, k] = min(far[i, j, k], far[i, j + 1, k] + 1)
-        for j in range(by):
+        for j in range(1, by):  # (along j: row j from row j - 1)
+            q = i * s0 + j * s1
+            _relax_row(f[q:q + bz], f[q - s1:q - s1 + bz], one)
+        for j in range(by - 2, -1, -1):
+            q = i * s0 + j * s1
+            _relax_row(f[q:q + bz], f[q + s1:q + s1 + bz], one)
+        for j in range(by):  # (along k: a scan within the row)
+            r = f[i * s0 + j * s1:i * s0 + j * s1 + bz]
+            run = r[0]
             for k in range(1, bz):
-                far[i, j, k] = min(far[i, j, k], far[i, j, k - 1] + 1)
+                x = run + one
+                run = r[k] if r[k] < x else x
+                r[k] = run
+            run = r[bz - 1]
             for k in range(bz - 2, -1, -1):
-                far[i, j, k] = min(far[i, j, k], far[i, j, k + 1] + 1)
+                x = run + one
+                run = r[k] if r[k] < x else x
+                r[k] = run
 
 
 @njit(parallel=True, cache=True)
@@ -529,6 +559,7 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=Tr
     if min(shape) <= 0:
         return phi
     T = int(threads or numba.get_num_threads())
+    ind = np.ascontiguousarray(ind)  # (the kernels read flat views)
     dist = np.full((shape[0] + 2, shape[1] + 2, shape[2] + 2), float(band))
     state = np.empty(shape, np.uint8)
     far = np.empty(shape, np.int32)
