@@ -429,8 +429,8 @@ def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask, phi
 
 
 @njit(inline="always", cache=True)
-def _cell_faces(vel, vf, s0, s1, axis, c, i, j, k, n, cells, nbr, p_grid_index, p, lo, scale,
-                flags, open_mask, phi, ghost, theta_min):
+def _cell_faces(vel, vf, s0, s1, axis, c, i, j, k, n, nbr, p_grid_index, p, lo, scale, flags,
+                open_mask, phi, ghost, theta_min):
     """FLUID cell c's faces of ``_apply_gradient_fluid`` on one axis: its low face, and its
     high face where the cell beyond is not FLUID. The plain difference through the flat
     view vf (strides s0, s1, 1) at an unsigned offset; the others through the box loop's
@@ -464,8 +464,8 @@ def _apply_gradient_fluid(vel, axis, cells, nbr, p_grid_index, p, lo, scale, fla
     vf = vel.reshape(-1)
     s0, s1 = np.uint64(vel.shape[1] * vel.shape[2]), np.uint64(vel.shape[2])
     for c in prange(cells.shape[0]):
-        _cell_faces(vel, vf, s0, s1, axis, c, cells[c, 0], cells[c, 1], cells[c, 2], n, cells,
-                    nbr, p_grid_index, p, lo, scale, flags, open_mask, phi, ghost, theta_min)
+        _cell_faces(vel, vf, s0, s1, axis, c, cells[c, 0], cells[c, 1], cells[c, 2], n, nbr,
+                    p_grid_index, p, lo, scale, flags, open_mask, phi, ghost, theta_min)
 
 
 @njit(parallel=True, cache=True)
@@ -482,12 +482,12 @@ def _apply_gradient_cells(u, v, w, cells, nbr, p_grid_index, p, lo, scale, flags
     nx, ny, nz = flags.shape
     for c in prange(cells.shape[0]):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
-        _cell_faces(u, uf, su0, su1, 0, c, i, j, k, nx, cells, nbr, p_grid_index, p, lo,
-                    scale, flags, open_mask, phi, ghost, theta_min)
-        _cell_faces(v, vf, sv0, sv1, 1, c, i, j, k, ny, cells, nbr, p_grid_index, p, lo,
-                    scale, flags, open_mask, phi, ghost, theta_min)
-        _cell_faces(w, wf, sw0, sw1, 2, c, i, j, k, nz, cells, nbr, p_grid_index, p, lo,
-                    scale, flags, open_mask, phi, ghost, theta_min)
+        _cell_faces(u, uf, su0, su1, 0, c, i, j, k, nx, nbr, p_grid_index, p, lo, scale,
+                    flags, open_mask, phi, ghost, theta_min)
+        _cell_faces(v, vf, sv0, sv1, 1, c, i, j, k, ny, nbr, p_grid_index, p, lo, scale,
+                    flags, open_mask, phi, ghost, theta_min)
+        _cell_faces(w, wf, sw0, sw1, 2, c, i, j, k, nz, nbr, p_grid_index, p, lo, scale,
+                    flags, open_mask, phi, ghost, theta_min)
 
 
 @njit(parallel=True, cache=True)
