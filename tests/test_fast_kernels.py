@@ -613,10 +613,10 @@ def test_the_box_faces_copy_is_the_slice_copy():
             np.testing.assert_array_equal(got[a], want[a])
 
 
-def test_the_walls_in_one_call_are_the_three_calls():
-    """Without obstacles, ``enforce_walls`` sets the wall faces of the three grids as
-    three ``enforce_solid_faces`` calls do: boxes at and away from the walls, closed and
-    open sides."""
+def test_the_walls_in_one_call_are_the_wall_slices():
+    """Without obstacles, ``enforce_walls`` and ``enforce_solid_faces`` (per axis) set the
+    closed wall planes inside the box, and nothing else, as numpy's slices of the box do:
+    boxes at and away from the walls, closed and open sides."""
     rng = np.random.default_rng(21)
     shape = (9, 7, 8)
     flags = np.full(shape, boundary.AIR, np.uint8)
@@ -628,10 +628,18 @@ def test_the_walls_in_one_call_are_the_three_calls():
                      for a in range(3)]
             want = [g.copy() for g in grids]
             for a in range(3):
-                boundary.enforce_solid_faces(want[a], a, flags, lo, hi, open_mask, False, 0.25)
+                for side, idx in ((0, 0), (1, shape[a])):
+                    box = list(boundary.box_slices(lo, hi, a))
+                    if open_mask[2 * a + side] == 0 and box[a].start <= idx < box[a].stop:
+                        box[a] = idx  # (the wall plane within the box)
+                        want[a][tuple(box)] = 0.25
+            each = [g.copy() for g in grids]
+            for a in range(3):
+                boundary.enforce_solid_faces(each[a], a, flags, lo, hi, open_mask, False, 0.25)
             boundary.enforce_walls(*grids, lo, hi, open_mask, 0.25)
-            for a, b in zip(want, grids):
+            for a, b, c in zip(want, grids, each):
                 np.testing.assert_array_equal(b, a)
+                np.testing.assert_array_equal(c, a)
                 written += int(np.sum(b == 0.25))
     assert written > 100
 

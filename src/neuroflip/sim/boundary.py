@@ -48,6 +48,33 @@ def _face_is_solid(flags, axis, i, j, k, open_mask, n):
     return flags[i, j, k - 1] == SOLID or flags[i, j, k] == SOLID
 
 
+@njit(inline="always", cache=True)
+def _wall_planes(vel, axis, lo, hi, open_mask, value):
+    """The first and last face planes of one axis (closed sides only), where they lie
+    inside the box, take ``value``: the walls without obstacles (a few thousand faces, in
+    serial loops)."""
+    n = vel.shape[axis] - 1
+    i1 = hi[0] + (1 if axis == 0 else 0)
+    j1 = hi[1] + (1 if axis == 1 else 0)
+    k1 = hi[2] + (1 if axis == 2 else 0)
+    for side in range(2):
+        idx = 0 if side == 0 else n
+        if open_mask[2 * axis + side] != 0:
+            continue
+        if axis == 0 and lo[0] <= idx < i1:
+            for j in range(lo[1], j1):
+                for k in range(lo[2], k1):
+                    vel[idx, j, k] = value
+        elif axis == 1 and lo[1] <= idx < j1:
+            for i in range(lo[0], i1):
+                for k in range(lo[2], k1):
+                    vel[i, idx, k] = value
+        elif axis == 2 and lo[2] <= idx < k1:
+            for i in range(lo[0], i1):
+                for j in range(lo[1], j1):
+                    vel[i, j, idx] = value
+
+
 @njit(parallel=True, cache=True)
 def enforce_solid_faces(vel, axis, flags, lo, hi, open_mask, has_obstacles, solid_velocity):
     """Faces on walls, and (if the scene has obstacles) faces of SOLID cells, take the
@@ -63,17 +90,7 @@ def enforce_solid_faces(vel, axis, flags, lo, hi, open_mask, has_obstacles, soli
                     if _face_is_solid(flags, axis, i, j, k, open_mask, n):
                         vel[i, j, k] = solid_velocity
         return
-    # walls only: the first and last face planes along this axis, if inside the box
-    for side in range(2):
-        idx = 0 if side == 0 else n
-        if open_mask[2 * axis + side] != 0:
-            continue
-        if axis == 0 and lo[0] <= idx < i1:
-            vel[idx, lo[1]:j1, lo[2]:k1] = solid_velocity
-        elif axis == 1 and lo[1] <= idx < j1:
-            vel[lo[0]:i1, idx, lo[2]:k1] = solid_velocity
-        elif axis == 2 and lo[2] <= idx < k1:
-            vel[lo[0]:i1, lo[1]:j1, idx] = solid_velocity
+    _wall_planes(vel, axis, lo, hi, open_mask, solid_velocity)
 
 
 @njit(parallel=True, cache=True)
@@ -417,31 +434,11 @@ def copy_box_faces(u, v, w, uo, vo, wo, lo, hi):
 
 @njit(cache=True)
 def enforce_walls(u, v, w, lo, hi, open_mask, solid_velocity):
-    """``enforce_solid_faces`` without obstacles on the three face grids in one call: the
-    wall planes of each axis inside the box (one compiled loop, no parallel launch: a few
-    thousand faces, where the three calls' slice assignments cost ~30 us each)."""
-    for axis in range(3):
-        vel = u if axis == 0 else (v if axis == 1 else w)
-        n = vel.shape[axis] - 1
-        i1 = hi[0] + (1 if axis == 0 else 0)
-        j1 = hi[1] + (1 if axis == 1 else 0)
-        k1 = hi[2] + (1 if axis == 2 else 0)
-        for side in range(2):
-            idx = 0 if side == 0 else n
-            if open_mask[2 * axis + side] != 0:
-                continue
-            if axis == 0 and lo[0] <= idx < i1:
-                for j in range(lo[1], j1):
-                    for k in range(lo[2], k1):
-                        vel[idx, j, k] = solid_velocity
-            elif axis == 1 and lo[1] <= idx < j1:
-                for i in range(lo[0], i1):
-                    for k in range(lo[2], k1):
-                        vel[i, idx, k] = solid_velocity
-            elif axis == 2 and lo[2] <= idx < k1:
-                for i in range(lo[0], i1):
-                    for j in range(lo[1], j1):
-                        vel[i, j, idx] = solid_velocity
+    """``enforce_solid_faces`` without obstacles on the three face grids in one call (one
+    compiled loop, no parallel launch: the three calls cost ~30 us each)."""
+    _wall_planes(u, 0, lo, hi, open_mask, solid_velocity)
+    _wall_planes(v, 1, lo, hi, open_mask, solid_velocity)
+    _wall_planes(w, 2, lo, hi, open_mask, solid_velocity)
 
 
 def add_body_force(vel, axis, lo, hi, dv):

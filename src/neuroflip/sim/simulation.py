@@ -150,7 +150,7 @@ class Simulation:
         self._disp = None  # the position correction's face displacements and masks
         self._disp_valid = None
         self._volume_solver = None
-        self._q_cells = None  # the FLUID cells the last potential was scattered to
+        self._q_cells = np.zeros((0, 3), np.int32)  # the cells the last potential went to
         self._pending_sweep = None  # sim.overlap: the level set's inside sweep, left for later
         self._volume_started = None  # sim.overlap: the position solve's factor and first pass
         self.last_system = None
@@ -456,10 +456,7 @@ class Simulation:
             q_sys, x0 = prepared
             q = self._volume_solver.solve(q_sys, x0).p
         if self.params.volume_warm_start:  # (only the last scatter's cells are nonzero)
-            if self._q_cells is not None:
-                poisson.scatter_to_grid(np.zeros(self._q_cells.shape[0]), self._q_cells,
-                                        self._q_prev)
-            poisson.scatter_to_grid(q, q_sys.cells, self._q_prev)
+            poisson.rescatter_to_grid(q, q_sys.cells, self._q_cells, self._q_prev)
             self._q_cells = q_sys.cells
         for a in range(3):  # (the box's faces: every reader lies inside it)
             self._disp[a][boundary.box_slices(self.lo, self.hi, a)] = 0.0
