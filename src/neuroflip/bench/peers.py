@@ -10,6 +10,8 @@ simulator would pay. ``compare_peers`` times all three on identical systems.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from neuroflip.bench.timing import median, timed
@@ -84,18 +86,28 @@ class PyAMGSolver(_MatrixPeer):
     default_max_iters = 500
 
 
-def compare_peers(systems, tol, repeats):
+def compare_peers(systems, tol, repeats, pause_s=0.5):
     """Our MIC(0)-PCG against scipy CG and pyamg SA-CG on identical systems, all to tol;
-    the peers' times leave out the matrix assembly (theirs to share, not ours to count)."""
-    out = []
+    the peers' times leave out the matrix assembly (theirs to share, not ours to count).
+    Each solver runs on every system in a block of its own, after a pause of ``pause_s``:
+    a solver's threads (numba's, the BLAS's) spin on the cores for a while after it
+    returns, and one timed right after another ran 1.3-1.6x slower here (R = 80, ours:
+    7.0 ms fresh, 11.0 right after scipy CG, 7.7 after a 0.5 s pause)."""
+    # (peers would need the nullspace treatment too; keep it fair)
+    systems = [s for s in systems if not s.has_singular]
     ours = PCGSolver(tol=tol)
-    for s in systems:
-        if s.has_singular:  # peers would need the nullspace treatment too; keep it fair
-            continue
-        A, b = csr_matrix(s), -s.d_hat
-        ms_ours, r = timed(lambda s=s: ours.solve(s), repeats)
-        ms_sc, (x_sc, it_sc) = timed(lambda A=A, b=b: scipy_cg(A, b, tol, 20000), repeats)
-        ms_amg, (x_amg, it_amg) = timed(lambda A=A, b=b: pyamg_cg(A, b, tol, 500), repeats)
+    mats = [(csr_matrix(s), -s.d_hat) for s in systems]
+
+    def block(run):
+        time.sleep(pause_s)
+        return [timed(lambda i=i: run(i), repeats) for i in range(len(systems))]
+
+    mine = block(lambda i: ours.solve(systems[i]))
+    sc = block(lambda i: scipy_cg(*mats[i], tol, 20000))
+    amg = block(lambda i: pyamg_cg(*mats[i], tol, 500))
+    out = []
+    for s, (ms_ours, r), (ms_sc, (x_sc, it_sc)), (ms_amg, (x_amg, it_amg)) in zip(
+            systems, mine, sc, amg):
         out.append({
             "unknowns": s.n,
             "ours_ms": ms_ours, "ours_iters": r.iterations, "ours_residual": r.residual,
