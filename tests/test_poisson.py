@@ -154,3 +154,56 @@ def test_volume_correction_changes_the_right_hand_side_only():
     assert np.isclose(d[1, 1, 1], -0.1) and np.isclose(d[2, 1, 1], 0.05)  # interior: both
     assert np.isclose(d[1, 2, 1], -0.15) and d[3, 2, 1] == 0.0  # surface: excess only
     assert np.count_nonzero(d) == 3
+
+
+def _mic0_apply_from_memory(nbr, precon, r):
+    """MIC(0)'s two substitutions as written before 2026-12-22: every neighbour's term read
+    from memory, in the order -i, -j, -k (forward) and +i, +j, +k (backward)."""
+    n = r.shape[0]
+    q, z = np.empty(n), np.empty(n)
+    for c in range(n):
+        t = r[c]
+        for a in range(3):
+            m = nbr[c, 2 * a]
+            if m >= 0:
+                t += precon[m] * q[m]
+        q[c] = t * precon[c]
+    for c in range(n - 1, -1, -1):
+        t = q[c]
+        for a in range(3):
+            m = nbr[c, 2 * a + 1]
+            if m >= 0:
+                t += precon[c] * z[m]
+        z[c] = t * precon[c]
+    return z, q
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_mic0_substitutions_carry_the_k_neighbour_exactly(seed):
+    """``mic0_apply`` keeps the -k / +k neighbour's term in a register: the same bits as
+    reading it from memory, in the simulator's numbering (the -k neighbour is the cell
+    before) and in the numbering along k, then j, then i (every lower neighbour still
+    comes first, but the -k one is a plane away, and is read from memory)."""
+    from neuroflip.sim.solvers import mic0_apply, mic0_factor
+
+    s, _, _ = random_system(shape=(9, 8, 11), p_fluid=0.8, seed=seed, ghost=True)
+    rng = np.random.default_rng(seed)
+    order = np.lexsort((s.cells[:, 0], s.cells[:, 1], s.cells[:, 2]))  # k slowest
+    perm = np.empty(s.n, np.int64)
+    perm[order] = np.arange(s.n)  # the new index of each cell
+    shuffled = np.full_like(s.nbr, -1)
+    shuffled[perm] = np.where(s.nbr >= 0, perm[np.maximum(s.nbr, 0)], -1)
+    chained = 0
+    for nbr, diag in ((s.nbr, s.diag), (shuffled, np.empty_like(s.diag))):
+        if nbr is shuffled:
+            diag[perm] = s.diag
+        nbr = np.ascontiguousarray(nbr)
+        precon = mic0_factor(nbr, diag, 0.97, 0.25)
+        r = rng.standard_normal(s.n)
+        z, q = np.empty(s.n), np.empty(s.n)
+        mic0_apply(nbr, precon, r, z, q)
+        want_z, want_q = _mic0_apply_from_memory(nbr, precon, r)
+        np.testing.assert_array_equal(q, want_q)
+        np.testing.assert_array_equal(z, want_z)
+        chained += int(np.sum(nbr[:, 4] == np.arange(s.n) - 1))
+    assert chained > s.n // 4  # (the simulator's numbering chains most cells along k)
