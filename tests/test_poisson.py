@@ -231,3 +231,41 @@ def test_the_mic0_substitutions_carry_the_k_neighbour_exactly(seed):
         np.testing.assert_array_equal(z, want_z)
         chained += int(np.sum(nbr[:, 4] == np.arange(s.n) - 1))
     assert chained > s.n // 4  # (the simulator's numbering chains most cells along k)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_serial_pcg_passes_are_the_separate_kernels(seed):
+    """``pcg_kernel(serial=True)`` fuses its matvec with a dot and its two updates with
+    the residual's dot: the same iterates, bit for bit, as the separate serial kernels."""
+    from neuroflip.sim import solvers
+
+    s, _, _ = random_system(shape=(9, 8, 11), p_fluid=0.8, seed=seed, ghost=True)
+    assert not s.has_singular
+    nbr, diag, b = s.nbr, s.diag, -s.d_hat
+    precon = solvers.mic0_factor(nbr, diag, 0.97, 0.25)
+    x = np.zeros(s.n)
+    it, res = solvers.pcg_kernel(nbr, diag, b, x, 1e-9, 15, precon, s.label, s.singular,
+                                 s.counts, False, True)
+    # the same loop from the separate kernels
+    n = s.n
+    want, r, z, q = np.zeros(n), np.empty(n), np.empty(n), np.empty(n)
+    solvers._matvec_A_serial(want, nbr, diag, r)
+    r = b - r
+    bnorm = np.sqrt(solvers._dot_serial(b, b))
+    solvers.mic0_apply(nbr, precon, r, z, q)
+    p = z.copy()
+    rho = solvers._dot_serial(z, r)
+    for k in range(it):
+        solvers._matvec_A_serial(p, nbr, diag, z)
+        alpha = rho / solvers._dot_serial(p, z)
+        solvers._axpy_serial(alpha, p, want)
+        solvers._axpy_serial(-alpha, z, r)
+        got_res = np.sqrt(solvers._dot_serial(r, r)) / bnorm
+        if k == it - 1:
+            break
+        solvers.mic0_apply(nbr, precon, r, z, q)
+        rho_new = solvers._dot_serial(z, r)
+        solvers._xpby_serial(z, rho_new / rho, p)
+        rho = rho_new
+    assert it == 15 and res == got_res
+    np.testing.assert_array_equal(x, want)

@@ -25,17 +25,18 @@ from neuroflip.sim.solvers import mic0_factor, pcg_kernel
 @njit(parallel=True, cache=True)
 def sweep_beside_pcg(dist, state, dirty, rlo, rhi, band, nbr, diag, b, x, tol, max_iters,
                      precon, label, singular, counts, use_mean, tau, sigma, it_out):
-    """Task 0: the eight sweeps over (dist, state, dirty, rlo, rhi) on its thread
-    (``levelset.sweep_serial``). Task 1: precon = MIC(0)(nbr, diag) and one
+    """Task 1: the eight sweeps over (dist, state, dirty, rlo, rhi) on its thread
+    (``levelset.sweep_serial``). Task 0: precon = MIC(0)(nbr, diag) and one
     ``pcg_kernel`` pass on A x = b from x (in place), its vector kernels on its thread;
     its iterations in it_out[0]. Neither calls a parallel kernel: numba's omp layer
     enables nesting, so each would start a team of two more threads (four spinning on two
     cores: 2-28 ms a call, where the work is 1.2; a process whose torch had run a parallel
     op first did not show it)."""
     for t in prange(2):
-        if t == 0:
+        if t == 1:
             sweep_serial(dist, state, dirty, rlo, rhi, band)
-        else:
+        else:  # (on the calling thread, whose caches hold the system it just built:
+            # 1.12-1.15 against 1.22-1.25 ms with the tasks the other way round, 19k cells)
             precon[:] = mic0_factor(nbr, diag, tau, sigma)
             it, _ = pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular,
                                counts, use_mean, True)

@@ -209,6 +209,32 @@ def _xpby_serial(x, beta, y):
         y[i] = x[i] + beta * y[i]
 
 
+@njit(cache=True)
+def _matvec_dot_serial(p, nbr, diag, out):
+    """out = A p and returns p . out, in one pass (the serial matvec and dot's
+    operations, in their order)."""
+    s = 0.0
+    for c in range(p.shape[0]):
+        v = _row_A(p, nbr, diag, c)
+        out[c] = v
+        s += p[c] * v
+    return s
+
+
+@njit(cache=True)
+def _advance_serial(alpha, s, z, x, r):
+    """x += alpha s, r -= alpha z, and returns r . r, in one pass (the serial axpys' and
+    dot's operations, in their order)."""
+    rr = 0.0
+    a = -alpha
+    for i in range(x.shape[0]):
+        x[i] += alpha * s[i]
+        ri = r[i] + a * z[i]
+        r[i] = ri
+        rr += ri * ri
+    return rr
+
+
 @njit(inline="always", cache=True)
 def _mv(p, nbr, diag, out, serial):
     if serial:
@@ -266,14 +292,21 @@ def pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts,
     it = 0
     while it < max_iters:
         it += 1
-        _mv(s, nbr, diag, z, serial)
-        sz = _dt(s, z, serial)
+        if serial:  # (on one thread, the vector kernels fused in passes: the same bits)
+            sz = _matvec_dot_serial(s, nbr, diag, z)
+        else:
+            _mv(s, nbr, diag, z, serial)
+            sz = _dt(s, z, serial)
         if sz <= 0.0:
             break
         alpha = rho / sz
-        _update(alpha, s, x, serial, True)
-        _update(-alpha, z, r, serial, True)
-        res = np.sqrt(_dt(r, r, serial)) / bnorm
+        if serial:
+            rr = _advance_serial(alpha, s, z, x, r)
+        else:
+            _update(alpha, s, x, serial, True)
+            _update(-alpha, z, r, serial, True)
+            rr = _dt(r, r, serial)
+        res = np.sqrt(rr) / bnorm
         if res <= tol:
             break
         mic0_apply(nbr, precon, r, z, q)
