@@ -35,8 +35,9 @@ def sweep_beside_pcg(dist, state, dirty, rlo, rhi, band, nbr, diag, b, x, tol, m
     for t in prange(2):
         if t == 1:
             sweep_serial(dist, state, dirty, rlo, rhi, band)
-        else:  # (on the calling thread, whose caches hold the system it just built:
-            # 1.12-1.15 against 1.22-1.25 ms with the tasks the other way round, 19k cells)
+        else:  # (task 0: the calling thread under omp's static schedule, whose caches
+            # hold the system it just built: 1.12-1.15 against 1.22-1.25 ms with the tasks
+            # the other way round, 19k cells)
             precon[:] = mic0_factor(nbr, diag, tau, sigma)
             it, _ = pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular,
                                counts, use_mean, True)
