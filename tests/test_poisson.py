@@ -214,13 +214,12 @@ def test_the_mic0_substitutions_carry_the_k_neighbour_exactly(seed):
     order = np.lexsort((s.cells[:, 0], s.cells[:, 1], s.cells[:, 2]))  # k slowest
     perm = np.empty(s.n, np.int64)
     perm[order] = np.arange(s.n)  # the new index of each cell
-    shuffled = np.full_like(s.nbr, -1)
-    shuffled[perm] = np.where(s.nbr >= 0, perm[np.maximum(s.nbr, 0)], -1)
+    kmajor = np.full_like(s.nbr, -1)
+    kmajor[perm] = np.where(s.nbr >= 0, perm[np.maximum(s.nbr, 0)], -1)
+    kmajor_diag = np.empty_like(s.diag)
+    kmajor_diag[perm] = s.diag
     chained = 0
-    for nbr, diag in ((s.nbr, s.diag), (shuffled, np.empty_like(s.diag))):
-        if nbr is shuffled:
-            diag[perm] = s.diag
-        nbr = np.ascontiguousarray(nbr)
+    for nbr, diag in ((s.nbr, s.diag), (kmajor, kmajor_diag)):
         precon = mic0_factor(nbr, diag, 0.97, 0.25)
         np.testing.assert_array_equal(precon, _mic0_factor_from_memory(nbr, diag, 0.97, 0.25))
         r = rng.standard_normal(s.n)
@@ -258,8 +257,8 @@ def test_the_serial_pcg_passes_are_the_separate_kernels(seed):
     for k in range(it):
         solvers._matvec_A_serial(p, nbr, diag, z)
         alpha = rho / solvers._dot_serial(p, z)
-        solvers._axpy_serial(alpha, p, want)
-        solvers._axpy_serial(-alpha, z, r)
+        want += alpha * p  # (numpy's elementwise products and sums: the axpy's bits)
+        r += -alpha * z
         got_res = np.sqrt(solvers._dot_serial(r, r)) / bnorm
         if k == it - 1:
             break

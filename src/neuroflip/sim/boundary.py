@@ -79,18 +79,18 @@ def _wall_planes(vel, axis, lo, hi, open_mask, value):
 def enforce_solid_faces(vel, axis, flags, lo, hi, open_mask, has_obstacles, solid_velocity):
     """Faces on walls, and (if the scene has obstacles) faces of SOLID cells, take the
     solid's normal velocity. Without obstacles only the two wall planes are visited."""
+    if not has_obstacles:
+        _wall_planes(vel, axis, lo, hi, open_mask, solid_velocity)
+        return
     n = flags.shape[axis]
     i1 = hi[0] + (1 if axis == 0 else 0)
     j1 = hi[1] + (1 if axis == 1 else 0)
     k1 = hi[2] + (1 if axis == 2 else 0)
-    if has_obstacles:
-        for i in prange(lo[0], i1):
-            for j in range(lo[1], j1):
-                for k in range(lo[2], k1):
-                    if _face_is_solid(flags, axis, i, j, k, open_mask, n):
-                        vel[i, j, k] = solid_velocity
-        return
-    _wall_planes(vel, axis, lo, hi, open_mask, solid_velocity)
+    for i in prange(lo[0], i1):
+        for j in range(lo[1], j1):
+            for k in range(lo[2], k1):
+                if _face_is_solid(flags, axis, i, j, k, open_mask, n):
+                    vel[i, j, k] = solid_velocity
 
 
 @njit(parallel=True, cache=True)

@@ -179,10 +179,11 @@ def _xpby(x, beta, y):
         y[i] = x[i] + beta * y[i]
 
 
-# The same four on the calling thread alone, for ``pcg_kernel(serial=True)``: a task of
-# a parallel region (sim/overlap.py) that called the parallel ones would start a nested
-# team of threads for each (numba's omp layer enables nesting): more threads than cores,
-# spinning at every barrier.
+# The same on the calling thread alone, for ``pcg_kernel(serial=True)`` (its loop's
+# matvec, updates and dots fused in two passes below): a task of a parallel region
+# (sim/overlap.py) that called the parallel ones would start a nested team of threads for
+# each (numba's omp layer enables nesting): more threads than cores, spinning at every
+# barrier.
 @njit(cache=True)
 def _matvec_A_serial(p, nbr, diag, out):
     for c in range(p.shape[0]):
@@ -195,12 +196,6 @@ def _dot_serial(a, b):
     for i in range(a.shape[0]):
         s += a[i] * b[i]
     return s
-
-
-@njit(cache=True)
-def _axpy_serial(alpha, x, y):
-    for i in range(x.shape[0]):
-        y[i] += alpha * x[i]
 
 
 @njit(cache=True)
@@ -249,17 +244,12 @@ def _dt(a, b, serial):
 
 
 @njit(inline="always", cache=True)
-def _update(a, x, y, serial, axpy):
-    """y += a x (``axpy``) or y = x + a y, on the calling thread alone where ``serial``."""
-    if axpy:
-        if serial:
-            _axpy_serial(a, x, y)
-        else:
-            _axpy(a, x, y)
-    elif serial:
-        _xpby_serial(x, a, y)
+def _xpby_on(x, beta, y, serial):
+    """y = x + beta y, on the calling thread alone where ``serial``."""
+    if serial:
+        _xpby_serial(x, beta, y)
     else:
-        _xpby(x, a, y)
+        _xpby(x, beta, y)
 
 
 @njit(cache=True)
@@ -295,17 +285,17 @@ def pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts,
         if serial:  # (on one thread, the vector kernels fused in passes: the same bits)
             sz = _matvec_dot_serial(s, nbr, diag, z)
         else:
-            _mv(s, nbr, diag, z, serial)
-            sz = _dt(s, z, serial)
+            _matvec_A(s, nbr, diag, z)
+            sz = _dot(s, z)
         if sz <= 0.0:
             break
         alpha = rho / sz
         if serial:
             rr = _advance_serial(alpha, s, z, x, r)
         else:
-            _update(alpha, s, x, serial, True)
-            _update(-alpha, z, r, serial, True)
-            rr = _dt(r, r, serial)
+            _axpy(alpha, s, x)
+            _axpy(-alpha, z, r)
+            rr = _dot(r, r)
         res = np.sqrt(rr) / bnorm
         if res <= tol:
             break
@@ -313,7 +303,7 @@ def pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts,
         if use_mean:
             project_out_mean(z, label, singular, counts)
         rho_new = _dt(z, r, serial)
-        _update(rho_new / rho, z, s, serial, False)
+        _xpby_on(z, rho_new / rho, s, serial)
         rho = rho_new
     if use_mean:
         project_out_mean(x, label, singular, counts)
