@@ -6,9 +6,10 @@ not the FLOPs, bound it (17-26% of the GEMM rate on this 2-core machine). Here e
 thread takes blocks of BLOCK cells and runs every layer on the block with its
 activations transposed, (width, BLOCK), in a few kB that stay in L1: a hidden layer's
 outputs are computed three at a time for the BLOCK cells, as vectors of LANES cells (8,
-AVX2; 16 where the CPU has AVX-512), twelve independent multiply-add chains over the
-layer's inputs (``sim.simd``'s intrinsic: LLVM's vectoriser made one or two chains of
-the loop over one output, bound by the multiply-add's latency; 1.03-1.11 -> 0.65-0.68 ms
+AVX2; 16 where the CPU has AVX-512), nine (AVX2) or twelve independent multiply-add
+chains over the layer's inputs (``sim.simd``'s intrinsic: LLVM's vectoriser made one or
+two chains of the loop over one output, bound by the multiply-add's latency; 1.03-1.11 ->
+0.65-0.68 ms
 for 19.2 k cells of the shipped network, the same numbers; 16 lanes: 0.29 -> 0.19 ms on
 an AVX-512 Zen 5, the same numbers again, since each lane does what it did in a vector
 of 8), the bias and the ReLU applied in registers; the output layer is the same
@@ -39,12 +40,16 @@ from neuroflip.learn.features import local_cell, local_residual, pressure_from_l
 from neuroflip.sim.simd import dense_relu_rows, float32_lanes
 
 LANES = float32_lanes()  # float32 lanes of the CPU's vectors: 16 with AVX-512F, else 8
-BLOCK = 4 * LANES  # cells a block: 4 vectors a row (AVX2: 16 and 64 measured slower; AVX-512,
-# Zen 5: 64 0.19 ms, 32 0.21, 48 0.19, against 0.29 with 8 lanes)
+# cells a block: as many vectors a row as keep a group's accumulators (3 rows x the vectors),
+# its inputs (the vectors) and its three weights in the CPU's vector registers: AVX-512 has
+# 32 (4 vectors: 12 + 4 + 3; Zen 5: 64 cells 0.19 ms, 32 0.21, 48 0.19, against 0.29 with
+# 8 lanes), AVX2 16 (3 vectors: 9 + 3 + 3; with 4 the 19 spill: 0.40-0.45 -> 0.35 ms for
+# the layers of 19.2 k cells, an AVX2 EPYC, 2026-12-22; 2 vectors 0.40)
+BLOCK = (4 if LANES == 16 else 3) * LANES
 
 
-# a dense layer's outputs three (two, one) at a time, each as 4 vectors of LANES cells:
-# 12 independent multiply-add chains for three rows (sim/simd.py)
+# a dense layer's outputs three (two, one) at a time, each as BLOCK // LANES vectors of
+# LANES cells: 9 (AVX2) or 12 independent multiply-add chains for three rows (sim/simd.py)
 _DENSE3 = dense_relu_rows(3, BLOCK, LANES)
 _DENSE2 = dense_relu_rows(2, BLOCK, LANES)
 _DENSE1 = dense_relu_rows(1, BLOCK, LANES)
