@@ -508,6 +508,34 @@ def test_gradient_over_fluid_cells_is_the_box_loops(scene):
         np.testing.assert_array_equal(b, a)
 
 
+@pytest.mark.parametrize("scene", ["dam_break", "dam_obstacles"])
+def test_the_displacement_reads_no_face_the_step_did_not_write(scene):
+    """The fast path writes the position correction's displacement without zeroing the box
+    first (the gradient sets the FLUID cells' faces, the extrapolation every other one):
+    steps whose displacement grids start as NaN give the same particles, bit for bit, as
+    steps from what the last step left there, and no NaN inside the box."""
+    import copy
+
+    cfg = compose("simulate", [f"scene={scene}", "resolution=16", "frames=8",
+                               "sim.volume_mode=position"])
+    sim = build_simulation(cfg)
+    for _ in range(5):
+        sim.advance_frame()
+    assert sim.fast and sim._disp is not None
+    poisoned = copy.deepcopy(sim)
+    for a in poisoned._disp:
+        a[...] = np.nan
+    for s in (sim, poisoned):
+        for _ in range(3):
+            s.step(0.4 * s.cfl_dt())
+    np.testing.assert_array_equal(poisoned.pos, sim.pos)
+    np.testing.assert_array_equal(poisoned.vel, sim.vel)
+    for a in range(3):
+        box = poisoned._disp[a][boundary.box_slices(poisoned.lo, poisoned.hi, a)]
+        assert np.isfinite(box).all()
+        assert box.any()
+
+
 def test_extrapolation_in_one_call_equals_layer_by_layer():
     rng = np.random.default_rng(7)
     for axis in range(3):

@@ -365,9 +365,11 @@ def project_out_mean(x, label, singular, counts):
 
 @njit(inline="always", cache=True)
 def _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags, open_mask,
-                      phi, ghost, theta_min):
+                      phi, ghost, theta_min, assign=False):
     """One face of ``_apply_gradient``: u -= scale * (p_right - p_left) at face (i, j, k)
-    of the axis, where the face lies between two non-solid cells, one FLUID."""
+    of the axis, where the face lies between two non-solid cells, one FLUID. ``assign``:
+    the face was zero (u = 0 - scale * (...), the same number), and every other face
+    visited becomes 0 (the solid and closed-wall faces the difference skips)."""
     idx = i if axis == 0 else (j if axis == 1 else k)
     # left cell
     li = i - 1 if axis == 0 else i
@@ -378,10 +380,14 @@ def _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags, 
     inside_l = idx > 0
     if idx == 0:
         if open_mask[2 * axis] == 0:
+            if assign:
+                vel[i, j, k] = 0.0
             return
     else:
         f = flags[li, lj, lk]
         if f == SOLID:
+            if assign:
+                vel[i, j, k] = 0.0
             return
         if f == FLUID:
             lf = True
@@ -391,22 +397,28 @@ def _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags, 
     inside_r = idx < n
     if idx == n:
         if open_mask[2 * axis + 1] == 0:
+            if assign:
+                vel[i, j, k] = 0.0
             return
     else:
         f = flags[i, j, k]
         if f == SOLID:
+            if assign:
+                vel[i, j, k] = 0.0
             return
         if f == FLUID:
             rf = True
             pr = p[p_grid_index[i - lo[0], j - lo[1], k - lo[2]]]
     if not (lf or rf):
+        if assign:
+            vel[i, j, k] = 0.0
         return
     if ghost and lf != rf and inside_l and inside_r:
         if lf:  # AIR on the right
             pr = pl * (1.0 - 1.0 / ghost_theta(phi[li, lj, lk], phi[i, j, k], theta_min))
         else:
             pl = pr * (1.0 - 1.0 / ghost_theta(phi[i, j, k], phi[li, lj, lk], theta_min))
-    vel[i, j, k] -= scale * (pr - pl)
+    vel[i, j, k] = (0.0 if assign else vel[i, j, k]) - scale * (pr - pl)
 
 
 @njit(parallel=True, cache=True)
@@ -430,24 +442,24 @@ def _apply_gradient(vel, axis, p_grid_index, p, lo, scale, flags, open_mask, phi
 
 @njit(inline="always", cache=True)
 def _cell_faces(vel, vf, s0, s1, axis, c, i, j, k, n, nbr, p_grid_index, p, lo, scale, flags,
-                open_mask, phi, ghost, theta_min):
+                open_mask, phi, ghost, theta_min, assign=False):
     """FLUID cell c's faces of ``_apply_gradient_fluid`` on one axis: its low face, and its
     high face where the cell beyond is not FLUID. The plain difference through the flat
     view vf (strides s0, s1, 1) at an unsigned offset; the others through the box loop's
-    face."""
+    face. ``assign``: as ``_gradient_at_face``'s."""
     left = nbr[c, 2 * axis]
     if left >= 0:
         q = np.uint64(i) * s0 + np.uint64(j) * s1 + np.uint64(k)
-        vf[q] -= scale * (p[c] - p[left])
+        vf[q] = (0.0 if assign else vf[q]) - scale * (p[c] - p[left])
     else:
         _gradient_at_face(vel, axis, i, j, k, n, p_grid_index, p, lo, scale, flags,
-                          open_mask, phi, ghost, theta_min)
+                          open_mask, phi, ghost, theta_min, assign)
     if nbr[c, 2 * axis + 1] < 0:
         hi_i = i + 1 if axis == 0 else i
         hi_j = j + 1 if axis == 1 else j
         hi_k = k + 1 if axis == 2 else k
         _gradient_at_face(vel, axis, hi_i, hi_j, hi_k, n, p_grid_index, p, lo, scale,
-                          flags, open_mask, phi, ghost, theta_min)
+                          flags, open_mask, phi, ghost, theta_min, assign)
 
 
 @njit(parallel=True, cache=True)
@@ -470,10 +482,11 @@ def _apply_gradient_fluid(vel, axis, cells, nbr, p_grid_index, p, lo, scale, fla
 
 @njit(parallel=True, cache=True)
 def _apply_gradient_cells(u, v, w, cells, nbr, p_grid_index, p, lo, scale, flags, open_mask,
-                          phi, theta_min):
+                          phi, theta_min, assign=False):
     """``_apply_gradient_fluid`` on the three face grids in one pass over the FLUID cells
     (one launch, the cells and their pressures read once; each grid's faces as its own
-    call changes them). (u, v, w C-ordered.)"""
+    call changes them). (u, v, w C-ordered.) ``assign``: every face of a FLUID cell
+    written as if it had been zero (``_gradient_at_face``), whatever it held."""
     ghost = phi.size > 0
     uf, vf, wf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
     su0, su1 = np.uint64(u.shape[1] * u.shape[2]), np.uint64(u.shape[2])
@@ -483,11 +496,11 @@ def _apply_gradient_cells(u, v, w, cells, nbr, p_grid_index, p, lo, scale, flags
     for c in prange(cells.shape[0]):
         i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
         _cell_faces(u, uf, su0, su1, 0, c, i, j, k, nx, nbr, p_grid_index, p, lo, scale,
-                    flags, open_mask, phi, ghost, theta_min)
+                    flags, open_mask, phi, ghost, theta_min, assign)
         _cell_faces(v, vf, sv0, sv1, 1, c, i, j, k, ny, nbr, p_grid_index, p, lo, scale,
-                    flags, open_mask, phi, ghost, theta_min)
+                    flags, open_mask, phi, ghost, theta_min, assign)
         _cell_faces(w, wf, sw0, sw1, 2, c, i, j, k, nz, nbr, p_grid_index, p, lo, scale,
-                    flags, open_mask, phi, ghost, theta_min)
+                    flags, open_mask, phi, ghost, theta_min, assign)
 
 
 @njit(parallel=True, cache=True)
@@ -786,13 +799,17 @@ def apply_pressure_gradient(system: PoissonSystem, p_hat, u, v, w, open_mask):
                           system.theta_min)
 
 
-def apply_displacement_gradient(system: PoissonSystem, q_hat, u, v, w, open_mask):
+def apply_displacement_gradient(system: PoissonSystem, q_hat, u, v, w, open_mask,
+                                assign=False):
     """The position correction's face displacements (m): ``u -= dx * (q_r - q_l)``, what
     ``apply_pressure_gradient`` would move the liquid by in one step of dt, for q_hat
-    solving the system with the volume source alone (sim.volume_mode=position)."""
+    solving the system with the volume source alone (sim.volume_mode=position).
+    ``assign``: every face of a FLUID cell set as if (u, v, w) had been zero there (the
+    solid and closed-wall ones to 0), the rest left as they are: the fast path's, whose
+    extrapolation then writes every other face of the box."""
     _apply_gradient_cells(u, v, w, system.cells, system.nbr, system.index, q_hat, system.lo,
                           system.dx, system.flags, open_mask, system.ghost_phi,
-                          system.theta_min)
+                          system.theta_min, assign)
 
 
 def divergence(system: PoissonSystem, u, v, w) -> np.ndarray:

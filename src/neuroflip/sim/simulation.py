@@ -458,6 +458,12 @@ class Simulation:
         if self.params.volume_warm_start:  # (only the last scatter's cells are nonzero)
             poisson.rescatter_to_grid(q, q_sys.cells, self._q_cells, self._q_prev)
             self._q_cells = q_sys.cells
+        if self.fast:  # every box face written, none read first (no zeroing pass: 0.1 ms)
+            # the FLUID cells' faces set here, the rest by _extrapolate_after_projection's
+            # pass (extrapolated, or zeroed where no layer reaches), which reads only these
+            poisson.apply_displacement_gradient(q_sys, q, *self._disp, self.open_mask,
+                                                assign=True)
+            return self._disp
         for a in range(3):  # (the box's faces: every reader lies inside it)
             self._disp[a][boundary.box_slices(self.lo, self.hi, a)] = 0.0
         poisson.apply_displacement_gradient(q_sys, q, *self._disp, self.open_mask)
