@@ -272,11 +272,12 @@ def _surface_phi(density, lo, hi, linear, band, keep_outside, phi, side):
 
 @njit(parallel=True, cache=True)
 def _seed_box(ind, band, keep_outside, dist, state, far):
-    """``_seed_from_indicator`` on box-local arrays: dist (padded by one cell, filled with
-    band), state 1 = seed (frozen), 0 = to sweep; ``far`` starts as the city-block
-    distance to the nearest seed (0 at seeds, a large number elsewhere). The sides
-    (ind > 0) first, then each row's neighbours compared as ``_surface_phi`` compares them
-    (``_row_near``), through flat views at unsigned offsets."""
+    """``_seed_from_indicator`` on box-local arrays: dist (padded by one cell; every cell
+    written: the seeds' distances, band elsewhere and on the padding), state 1 = seed
+    (frozen), 0 = to sweep; ``far`` starts as the city-block distance to the nearest seed
+    (0 at seeds, a large number elsewhere). The sides (ind > 0) first, then each row's
+    neighbours compared as ``_surface_phi`` compares them (``_row_near``), through flat
+    views at unsigned offsets."""
     bx, by, bz = ind.shape
     big = bx + by + bz + 1
     tf, sf, ff, df = ind.reshape(-1), state.reshape(-1), far.reshape(-1), dist.reshape(-1)
@@ -285,6 +286,19 @@ def _seed_box(ind, band, keep_outside, dist, state, far):
     for a in prange(bx):
         for q in range(np.uint64(a * by * bz), np.uint64((a + 1) * by * bz)):
             side[q] = np.uint8(1) if tf[q] > 0.0 else np.uint8(0)
+    for a in prange(bx + 2):  # the padding: planes 0 and bx + 1, the others' border rows
+        plane = np.uint64(a * dy * dz)
+        if a == 0 or a == bx + 1:
+            for q in range(plane, plane + np.uint64(dy * dz)):
+                df[q] = band
+            continue
+        for q in range(plane, plane + np.uint64(dz)):
+            df[q] = band
+        for q in range(plane + np.uint64((dy - 1) * dz), plane + np.uint64(dy * dz)):
+            df[q] = band
+        for b in range(1, dy - 1):
+            df[plane + np.uint64(b * dz)] = band
+            df[plane + np.uint64(b * dz + dz - 1)] = band
     for a in prange(bx):
         near = np.empty(bz, np.uint8)
         for b in range(by):
@@ -560,7 +574,7 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=Tr
         return phi
     T = int(threads or numba.get_num_threads())
     ind = np.ascontiguousarray(ind)  # (the kernels read flat views)
-    dist = np.full((shape[0] + 2, shape[1] + 2, shape[2] + 2), float(band))
+    dist = np.empty((shape[0] + 2, shape[1] + 2, shape[2] + 2))  # (_seed_box writes it all)
     state = np.empty(shape, np.uint8)
     far = np.empty(shape, np.int32)
     _seed_box(ind, float(band), keep_outside, dist, state, far)
