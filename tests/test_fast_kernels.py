@@ -38,6 +38,24 @@ def test_level_set_fast_equals_reference(trial, monkeypatch):
         np.testing.assert_array_equal(phi, ref)
 
 
+@pytest.mark.parametrize("shape", [(1, 1, 1), (1, 4, 3), (5, 2, 7), (9, 11, 6)])
+def test_the_seeds_write_every_cell_of_the_padded_distances(shape):
+    """``_seed_box`` fills its padded distance buffer itself (seeds, band elsewhere and on
+    the padding): one holding NaN comes out as one filled with band beforehand."""
+    rng = np.random.default_rng(sum(shape))
+    ind = np.ascontiguousarray(gaussian_filter(rng.normal(size=shape), 1) * 4)
+    out = []
+    for fill in (np.nan, 5.0):
+        dist = np.full(tuple(n + 2 for n in shape), fill)
+        state = np.empty(shape, np.uint8)
+        far = np.empty(shape, np.int32)
+        levelset._seed_box(ind, 5.0, True, dist, state, far)
+        out.append((dist, state, far))
+    assert np.isfinite(out[0][0]).all()
+    for a, b in zip(*out):
+        np.testing.assert_array_equal(a, b)
+
+
 def _particles(rng, n, shape, dx):
     pos = rng.random((n, 3)) * np.array(shape) * dx
     pos[: n // 20] = np.clip(pos[: n // 20], 0, 0.3 * dx)  # some at the walls (clamped weights)
@@ -591,6 +609,14 @@ def test_extrapolation_layers_beside_the_last_layers_marks_only():
                     np.testing.assert_array_equal(b_vel, a_vel)
                     np.testing.assert_array_equal(b_valid, a_valid)
                     np.testing.assert_array_equal(b_other, a_other)
+                    # plus_dt: the second field made vel + other / dt in the same pass
+                    c_vel, c_valid, c_other = vel.copy(), valid.copy(), other.copy()
+                    boundary.extrapolate_fast(c_vel, c_valid, axis, lo, hi, layers, c_other,
+                                              plus_dt=0.013)
+                    boundary.velocity_plus_displacement(b_other, b_vel, 0.013, axis, lo, hi)
+                    np.testing.assert_array_equal(c_vel, a_vel)
+                    np.testing.assert_array_equal(c_valid, a_valid)
+                    np.testing.assert_array_equal(c_other, b_other)
 
 
 def test_extrapolation_unfinished_where_the_unreached_faces_are_zero():

@@ -243,7 +243,8 @@ def _known(vf, wf, v2f, two, q, layer, s, s2, c):
 
 
 @njit(parallel=True, cache=True)
-def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, finish=True):
+def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, finish=True,
+                        plus_dt=0.0):
     """All layers of ``extrapolate`` in one call: a face filled in layer L is marked L + 1
     and read from layer L + 1 on, so no pass is needed to promote the marks (the same
     values as layer-by-layer: within a layer, only faces known before it are read).
@@ -255,7 +256,9 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, finish
     from the same neighbours in the same pass: what a second call would give it.
     ``finish`` False skips the last pass, which zeroes the faces no layer reached and
     turns the marks back into 1: for a caller whose unreached faces are zero already and
-    who rewrites ``valid`` before reading it again."""
+    who rewrites ``valid`` before reading it again. ``plus_dt`` > 0 (with vel2 and
+    finish): that pass leaves vel + vel2 / plus_dt in vel2 (``velocity_plus_displacement``
+    in the same pass: the same numbers)."""
     nx, ny, nz = vel.shape
     ni, nj = i1 - i0, j1 - j0
     # each row's range of the last layer's marks, and of this layer's (one-row border:
@@ -311,6 +314,7 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, finish
             nhi[:] = k0 - 1
     if not finish:
         return
+    plus = two and plus_dt > 0.0
     for i in prange(i0, i1):
         for j in range(j0, j1):
             row = np.uint64((i * ny + j) * nz)
@@ -319,22 +323,28 @@ def _extrapolate_layers(vel, valid, i0, i1, j0, j1, k0, k1, layers, vel2, finish
                 if vf[q] == 0:
                     wf[q] = 0.0
                     if two:
-                        v2f[q] = 0.0
+                        v2f[q] = 0.0  # (plus: 0 + 0 / plus_dt)
                 else:
                     vf[q] = 1
+                    if plus:
+                        v2f[q] = wf[q] + v2f[q] / plus_dt
 
 
-def extrapolate_fast(vel, valid, axis, lo, hi, layers, vel2=None, finish=True):
+def extrapolate_fast(vel, valid, axis, lo, hi, layers, vel2=None, finish=True, plus_dt=None):
     """``extrapolate`` in one kernel call (the same values). ``vel2``: a second field
     known on the same faces (the position correction's displacement after the
     projection), filled in the same pass as a second call would fill it. ``finish``
     False: leave the unreached faces as they are (the caller knows them to be zero) and
-    the marks in ``valid`` as layer numbers (the caller rewrites it before it is read)."""
+    the marks in ``valid`` as layer numbers (the caller rewrites it before it is read).
+    ``plus_dt`` (with vel2 and finish): vel2 comes out as vel + vel2 / plus_dt over the
+    box, as ``velocity_plus_displacement`` would make it after this call."""
     i1 = hi[0] + (1 if axis == 0 else 0)
     j1 = hi[1] + (1 if axis == 1 else 0)
     k1 = hi[2] + (1 if axis == 2 else 0)
+    if plus_dt is not None and not (plus_dt > 0 and vel2 is not None and finish):
+        raise ValueError("plus_dt needs vel2, finish and a dt > 0")
     _extrapolate_layers(vel, valid, lo[0], i1, lo[1], j1, lo[2], k1, int(layers), vel2,
-                        bool(finish))
+                        bool(finish), 0.0 if plus_dt is None else float(plus_dt))
 
 
 @njit(parallel=True, cache=True)

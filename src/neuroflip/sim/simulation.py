@@ -316,11 +316,12 @@ class Simulation:
         if self.params.free_surface == "ghost":
             boundary.unmark_outside(self.flags, self._phi, self.lo, self.hi)
 
-    def _extrapolate(self, after_projection, u=None, valid=None, also=None):
+    def _extrapolate(self, after_projection, u=None, valid=None, also=None, plus_dt=None):
         """Fill the faces beyond the liquid from the known ones; ``u``, ``valid``: other
         face fields than the velocity's (the position correction's displacement).
         ``also`` (fast path, after the projection): a second field known on the same
-        faces, the displacement, filled in the same pass (as its own call would)."""
+        faces, the displacement, filled in the same pass (as its own call would), and with
+        ``plus_dt`` made u + also / plus_dt in that pass (sim.volume_path=mid)."""
         u = self.u if u is None else u
         valid = self.valid if valid is None else valid
         for a in range(3):
@@ -332,7 +333,7 @@ class Simulation:
                 # before any read): no last pass
                 boundary.extrapolate_fast(u[a], valid[a], a, self.lo, self.hi, self.layers,
                                           None if also is None else also[a],
-                                          finish=after_projection)
+                                          finish=after_projection, plus_dt=plus_dt)
             else:
                 boundary.extrapolate(u[a], valid[a], a, self.lo, self.hi, self.layers)
 
@@ -501,13 +502,15 @@ class Simulation:
         pending.finish(swept=True)
         return q_sys, x, precon, int(it[0])
 
-    def _extrapolate_after_projection(self, disp):
+    def _extrapolate_after_projection(self, disp, plus_dt=None):
         """The projected velocity, and the displacement ``disp`` where the step has one,
         beyond the FLUID faces, then the solid faces. Both are known on the same faces
         (the FLUID cells' faces, from the same flags): the fast path fills them in one
-        pass, the reference path in a call each."""
+        pass, the reference path in a call each. ``plus_dt`` (fast path): disp comes out
+        as u + disp / plus_dt (``_velocity_plus_displacement``'s grids: the solid faces
+        0 in both, the others untouched by the boundaries, so the same numbers)."""
         if self.fast:
-            self._extrapolate(after_projection=True, also=disp)
+            self._extrapolate(after_projection=True, also=disp, plus_dt=plus_dt)
         else:
             self._extrapolate(after_projection=True)
             if disp is not None:
@@ -550,7 +553,9 @@ class Simulation:
         """The fast path's G2P and advection in one pass (particles.g2p_advect), with the
         position correction's displacement ``disp`` where given, along sim.volume_path (the
         same pass: no second one over the particles; obstacles push the particles out once,
-        after both moves, where the reference path's rk2 ``_displace`` pushes after each)."""
+        after both moves, where the reference path's rk2 ``_displace`` pushes after each).
+        On the mid path disp holds u + disp / dt already (``_extrapolate_after_projection``
+        made it)."""
         n = self.pos.shape[0]
         gone = np.empty(n, np.bool_)  # (the pass writes every particle's)
         T = numba.get_num_threads()
@@ -567,8 +572,6 @@ class Simulation:
         if disp is None:
             extra = ()
         else:
-            if self.params.volume_path == "mid":
-                disp = self._velocity_plus_displacement(disp, dt)
             extra = (*disp, particles.PATHS[self.params.volume_path])
         # the particles' cells where the next P2G sorts (obstacles: _advect finds them after
         # the push); the other steps' P2G checks its chunks with the bounds alone
@@ -635,8 +638,11 @@ class Simulation:
             self._project(system, result)
         with self._timed("volume"):  # (sim.volume_every=frame: the frame's last substep)
             disp = self._volume_displacement(system) if volume_due else None
+        # the fast path's sim.volume_path=mid: the extrapolation leaves u + disp / dt in
+        # disp, the grids G2P's midpoint sample reads (no pass of its own)
+        mid = self.fast and disp is not None and self.params.volume_path == "mid"
         with self._timed("project"):
-            self._extrapolate_after_projection(disp)
+            self._extrapolate_after_projection(disp, dt if mid else None)
         if self.fast:  # (the displacement in the same pass)
             with self._timed("g2p_advect"):
                 gone = self._g2p_advect(u_old, dt, disp)
