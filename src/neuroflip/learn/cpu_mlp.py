@@ -36,7 +36,12 @@ import numpy as np
 import torch
 from numba import literally, njit, prange, types
 
-from neuroflip.learn.features import local_cell, local_residual, pressure_from_local
+from neuroflip.learn.features import (
+    local_cell_raw,
+    local_residual,
+    local_scale,
+    pressure_from_local,
+)
 from neuroflip.sim.simd import dense_relu_rows, float32_lanes
 
 LANES = float32_lanes()  # float32 lanes of the CPU's vectors: 16 with AVX-512F, else 8
@@ -142,8 +147,16 @@ def _local_forward(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale, f
             c0 = blk * BLOCK
             m = min(BLOCK, n - c0)
             for b in range(m):
-                ls[b], p0[b] = local_cell(c0 + b, cells, nbr, lo, hi, ff, pf, ny, nz, pp, diag,
-                                          r, inv_scale, floor, A, b, BLOCK)
+                ls[b] = local_cell_raw(c0 + b, cells, nbr, lo, hi, ff, pf, ny, nz, r, diag,
+                                       A, b, BLOCK)
+                p0[b] = np.float32(pp[c0 + b]) * inv_scale
+            # (local_cell's scale and divisions, as vector loops over the block's cells:
+            # the same float32 operations, each rounded as IEEE rounds it)
+            for b in range(m):
+                ls[b] = local_scale(ls[b], floor)
+            for d in range(7):
+                for b in range(m):
+                    A[d * BLOCK + b] = A[d * BLOCK + b] / ls[b]
             layers(W0, b0, Wh, bh, Wo, bo, A, H1, H2, h, ni, nh)
             for b in range(m):
                 out[c0 + b] = pressure_from_local(h[b], ls[b], p0[b], scale)

@@ -261,13 +261,13 @@ def _solid_or_beyond(flags, q, inside):
 
 
 @njit(inline="always", cache=True)
-def local_cell(c, cells, nbr, lo, hi, ff, pf, ny, nz, pp, diag, r, inv_scale, floor, dst,
-               base, stride):
-    """FLUID cell c's 21 ``local`` inputs into dst[base + column * stride] (a row of the
-    (n, 21) inputs, or a column of a feature-major block: ``cpu_mlp``'s fused kernel);
-    returns (lscale, p0). r: the residual of every cell (in network units); ff, pf: the
-    flat flags and phi of an (., ny, nz) grid, read at unsigned offsets (numba checks
-    every signed index for wraparound: 0.22 against 0.12 ms for the inputs at R = 80)."""
+def local_cell_raw(c, cells, nbr, lo, hi, ff, pf, ny, nz, r, diag, dst, base, stride):
+    """FLUID cell c's 21 ``local`` inputs into dst[base + column * stride], the seven
+    residuals not yet divided by the cell's scale; returns their sum of squares (float32,
+    in column order). ``local_cell`` is this, then ``local_scale`` and the divisions.
+    r: the residual of every cell (in network units); ff, pf: the flat flags and phi of
+    an (., ny, nz) grid, read at unsigned offsets (numba checks every signed index for
+    wraparound: 0.22 against 0.12 ms for the inputs at R = 80)."""
     i, j, k = np.int64(cells[c, 0]), np.int64(cells[c, 1]), np.int64(cells[c, 2])
     l0, l1, l2, h0, h1, h2 = lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
     s0, s1, one = np.uint64(ny * nz), np.uint64(nz), np.uint64(1)
@@ -295,11 +295,28 @@ def local_cell(c, cells, nbr, lo, hi, ff, pf, ny, nz, pp, diag, r, inv_scale, fl
     dst[f + 3 * stride] = pf[q + s1] if j + 1 < h1 else pf[q]
     dst[f + 4 * stride] = pf[q - one] if k > l2 else pf[q]
     dst[f + 5 * stride] = pf[q + one] if k + 1 < h2 else pf[q]
-    sc = np.sqrt(ss / np.float32(7.0)) + floor
-    for d in range(7):
-        dst[base + d * stride] = dst[base + d * stride] / sc
     dst[base + LOCAL_PHI_COL * stride] = pf[q]
     dst[base + 20 * stride] = diag[c]
+    return ss
+
+
+@njit(inline="always", cache=True)
+def local_scale(ss, floor):
+    """The ``local`` inputs' residual scale from their sum of squares: the rms over the
+    cell and its six neighbours, + floor (float32)."""
+    return np.sqrt(ss / np.float32(7.0)) + floor
+
+
+@njit(inline="always", cache=True)
+def local_cell(c, cells, nbr, lo, hi, ff, pf, ny, nz, pp, diag, r, inv_scale, floor, dst,
+               base, stride):
+    """FLUID cell c's 21 ``local`` inputs into dst[base + column * stride] (a row of the
+    (n, 21) inputs, or a column of a feature-major block); returns (lscale, p0).
+    ``local_cell_raw``, then its seven residuals divided by ``local_scale``."""
+    ss = local_cell_raw(c, cells, nbr, lo, hi, ff, pf, ny, nz, r, diag, dst, base, stride)
+    sc = local_scale(ss, floor)
+    for d in range(7):
+        dst[base + d * stride] = dst[base + d * stride] / sc
     return sc, np.float32(pp[c]) * inv_scale
 
 
