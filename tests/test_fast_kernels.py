@@ -284,6 +284,31 @@ def test_chunks_of_one_colour_write_apart_three_slabs_away(gap, apart):
     assert transfer.chunks_apart(key + (np.int64(3) << 42), cuts, np.array([3, 0, 0])) == apart
 
 
+def test_each_colours_chunks_split_into_runs_of_about_equal_particles():
+    """P2G's threads take runs of a colour's chunks by particle count (``_colour_runs``):
+    every chunk of the colour once, in order, and no run more than one chunk above an
+    equal share (a static schedule over the chunks gave one thread 4 of 7)."""
+    rng = np.random.default_rng(4)
+    for trial in range(200):
+        nch = int(rng.integers(1, 30))
+        sizes = rng.integers(0, 20000, nch) if trial % 3 else rng.integers(9000, 15000, nch)
+        cuts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        for colour in (0, 1):
+            ch = sizes[colour::2]
+            for T in (1, 2, 3, 4, 8):
+                runs = transfer._colour_runs(cuts, colour, T)
+                assert runs[0] == 0 and runs[-1] == len(ch) and np.all(np.diff(runs) >= 0)
+                per = [int(ch[runs[t]:runs[t + 1]].sum()) for t in range(T)]
+                biggest = int(ch.max()) if len(ch) else 0
+                assert max(per) <= ch.sum() / T + biggest, (sizes, colour, T, runs)
+    sizes = [14029, 13803, 11689, 11923, 10220, 10753, 12660]  # a dam break's colour 0
+    chunks = np.zeros(2 * len(sizes) - 1, np.int64)
+    chunks[0::2] = sizes  # (colour 1's chunks empty)
+    cuts = np.concatenate([[0], np.cumsum(chunks)]).astype(np.int64)
+    runs = transfer._colour_runs(cuts, 0, 2)
+    assert runs.tolist() == [0, 3, 7]  # 39.5k and 45.6k particles, not 51.4k and 33.6k
+
+
 def test_a_particle_writes_its_slab_and_the_ones_beside_it_only():
     """The footprint ``chunks_apart`` assumes: a particle anywhere in x-slab i writes
     box-buffer slabs i - 1 .. i + 1 only (the walls' clamped ones included)."""
@@ -301,7 +326,7 @@ def test_a_particle_writes_its_slab_and_the_ones_beside_it_only():
         transfer._splat_ordered(p, v, transfer._NO_ORDER, 1 / dx, np.array(shape, np.int64),
                                 lo, hi, np.array([0, 1], np.int64), bu.reshape(-1),
                                 bv.reshape(-1), bw.reshape(-1), dens.reshape(-1),
-                                cnt.reshape(-1), 0.125, True)
+                                cnt.reshape(-1), 0.125, True, 1)
         for b in (bu, bv, bw, dens, cnt):
             hit = np.nonzero(b.reshape(b.shape[0], -1).any(axis=1))[0]
             assert hit.min() >= i - 1 and hit.max() <= i + 1, (x, i, hit)

@@ -415,35 +415,65 @@ def _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv, bw,
     cnt[i * sc0 + j * sc1 + k] += 1  # (the face indices are the particle's cell's: cell_key)
 
 
+@njit(cache=True)
+def _colour_runs(cuts, colour, T):
+    """Chunks colour, colour + 2, ... of ``cuts`` (numbered c = 0, 1, ... within the
+    colour) cut into T contiguous runs holding about equal numbers of particles: run t is
+    c in [runs[t], runs[t + 1]). Each cut lies at the chunk boundary whose particle count
+    before it is nearest t / T of the colour's."""
+    m = (cuts.shape[0] - 1 - colour + 1) // 2
+    before = np.zeros(m + 1, np.int64)
+    for c in range(m):
+        ch = 2 * c + colour
+        before[c + 1] = before[c] + cuts[ch + 1] - cuts[ch]
+    runs = np.empty(T + 1, np.int64)
+    runs[0] = 0
+    runs[T] = m
+    c = 0
+    for t in range(1, T):
+        target = before[m] * t / T
+        while c < m and before[c + 1] <= target:
+            c += 1
+        if c < m and before[c + 1] - target < target - before[c]:
+            c += 1
+        runs[t] = max(c, runs[t - 1])
+    return runs
+
+
 @njit(parallel=True, cache=True)
 def _splat_ordered(pos, vel, order, inv_dx, shape, lo, bshape, cuts, bu, bv, bw, dens, cnt,
-                   pmass, sorted_=False):
+                   pmass, sorted_, T):
     """Splat the particles in ``order`` (``sorted_``: in storage order, no index array
     read) chunk by chunk (chunk c: positions cuts[c] .. cuts[c + 1] - 1 of the order),
-    even chunks then odd ones; bu/bv/bw: flat interleaved face buffers of the box, dens:
-    flat box cells, cnt: each box cell's particle count. Each particle's face and centre
-    indices and fractions are found once (``interp.mac_bases``) for its four splats."""
+    even chunks then odd ones, each colour's as T runs of chunks (one a thread,
+    ``_colour_runs``); bu/bv/bw: flat interleaved face buffers of the box, dens: flat box
+    cells, cnt: each box cell's particle count. Each particle's face and centre indices
+    and fractions are found once (``interp.mac_bases``) for its four splats."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     o0, o1, o2 = np.uint64(lo[0]), np.uint64(lo[1]), np.uint64(lo[2])
     by, bz = bshape[1], bshape[2]
-    nch = cuts.shape[0] - 1
     # element strides of the box buffers: u (bx+1, by, bz, 2), v (bx, by+1, bz, 2),
     # w (bx, by, bz+1, 2), cells (bx, by, bz)
     st = (np.uint64(2 * by * bz), np.uint64(2 * bz), np.uint64(2 * (by + 1) * bz),
           np.uint64(2 * bz), np.uint64(2 * by * (bz + 1)), np.uint64(2 * (bz + 1)),
           np.uint64(by * bz), np.uint64(bz))
     for colour in range(2):
-        for c in prange((nch - colour + 1) // 2):
-            ch = 2 * c + colour
-            q0, q1 = cuts[ch], cuts[ch + 1]
-            if sorted_:
-                for p in range(q0, q1):
-                    _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu, bv,
-                                    bw, dens, cnt, pmass)
-            else:
-                for q in range(q0, q1):
-                    _splat_particle(pos, vel, order[q], inv_dx, nx, ny, nz, o0, o1, o2, st,
-                                    bu, bv, bw, dens, cnt, pmass)
+        # the colour's chunks (colour, colour + 2, ...) as T runs of about equal particle
+        # counts, one a thread (a static schedule over the chunks gave one thread 4 of 7,
+        # 51k particles against 34k); which thread splats a chunk changes no sum
+        runs = _colour_runs(cuts, colour, T)
+        for t in prange(T):
+            for c in range(runs[t], runs[t + 1]):
+                ch = 2 * c + colour
+                q0, q1 = cuts[ch], cuts[ch + 1]
+                if sorted_:
+                    for p in range(q0, q1):
+                        _splat_particle(pos, vel, p, inv_dx, nx, ny, nz, o0, o1, o2, st, bu,
+                                        bv, bw, dens, cnt, pmass)
+                else:
+                    for q in range(q0, q1):
+                        _splat_particle(pos, vel, order[q], inv_dx, nx, ny, nz, o0, o1, o2,
+                                        st, bu, bv, bw, dens, cnt, pmass)
 
 
 @njit(parallel=True, cache=True)
@@ -579,7 +609,7 @@ def _p2g_cuts(pos, vel, order, cuts, dx, shape, lo, hi, out, pmass, buffers):
     _splat_ordered(pos, vel, _NO_ORDER if order is None else order, 1.0 / dx,
                    np.asarray(shape, np.int64), lo, hi - lo, np.asarray(cuts, np.int64),
                    bu.reshape(-1), bv.reshape(-1), bw.reshape(-1), dens.reshape(-1),
-                   cnt.reshape(-1), pmass, order is None)
+                   cnt.reshape(-1), pmass, order is None, numba.get_num_threads())
     u, v, w, valid_u, valid_v, valid_w, density, count = out
     rlo = np.empty((bx + 1, by + 1), np.int64)
     rhi = np.empty((bx + 1, by + 1), np.int64)
