@@ -9,21 +9,23 @@ outputs are computed three at a time for the BLOCK cells, as vectors of LANES ce
 AVX2; 16 where the CPU has AVX-512), nine (AVX2) or twelve independent multiply-add
 chains over the layer's inputs (``sim.simd``'s intrinsic: LLVM's vectoriser made one or
 two chains of the loop over one output, bound by the multiply-add's latency; 1.03-1.11 ->
-0.65-0.68 ms
-for 19.2 k cells of the shipped network, the same numbers; 16 lanes: 0.29 -> 0.19 ms on
-an AVX-512 Zen 5, the same numbers again, since each lane does what it did in a vector
-of 8), the bias and the ReLU applied in registers; the output layer is the same
+0.65-0.68 ms for 19.2 k cells of the shipped network, the same numbers; 16 lanes: 0.29 ->
+0.19 ms on an AVX-512 Zen 5, the same numbers again, since each lane does what it did in
+a vector of 8), the bias and the ReLU applied in registers; the output layer is the same
 intrinsic without the ReLU. The widths are literal arguments, so a kernel is compiled,
 and cached, per network shape. The same weights and order of the sums as a plain loop,
 one fused multiply-add a term, so it agrees with torch's to float32 round-off (not bit
 for bit: MKL orders its sums its own way).
 
 ``_local_forward`` is the loop's kernel for a ``local`` network (``solver.fused_forward``):
-each block's 21 inputs are built in its feature-major buffer (``features.local_cell``)
+each block's 21 inputs are built in its feature-major buffer (``features.local_cell``'s)
 and the pressure formed from the output, so the (n, 21) inputs are never written out
 and read back: 0.92 -> 0.70 ms at R = 80 and 5.09 -> 3.72 at 160 for features and
 forward (``neuroflip-bench task=nn_speed``, 2026-12-20, Zen 5), the same numbers bit for
-bit.
+bit. Each block's seven residual inputs are divided by their cells' scales in vector
+loops over the block (``features.local_cell_raw``, then ``local_scale``), not a scalar
+chain a cell: 0.86-0.93 -> 0.53-0.75 ms for features and forward at 19k cells (an AVX2
+EPYC, 2026-12-22), the same numbers again.
 
 It takes the networks this project trains (``PressureMLP``: equal hidden widths, ReLU
 between them, one linear output); ``supports`` says whether a folded network is one.
