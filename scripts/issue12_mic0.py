@@ -1,8 +1,9 @@
 """MIC(0)'s kernels on one R = 80 dam_break system (issue 12, 2026-12-22): the factor
 and the two substitutions as they are now (the -k / +k neighbour's term in a register)
-against the same loops reading every neighbour from memory (as before), the same bits
-checked, each timed as the least and median of 300 calls; then the network's position
-solve beside the inside sweep (``overlap.sweep_beside_pcg``) against its two tasks alone.
+against the same loops reading every neighbour from memory (as before, kept as
+``solvers.mic0_factor_reference`` and ``mic0_apply_reference``), the same bits checked,
+each timed as the least and median of 300 calls; then the network's position solve
+beside the inside sweep (``overlap.sweep_beside_pcg``) against its two tasks alone.
 
     .venv/bin/python scripts/issue12_mic0.py
 """
@@ -10,53 +11,9 @@ solve beside the inside sweep (``overlap.sweep_beside_pcg``) against its two tas
 import time
 
 import numpy as np
-from numba import njit
 
 from neuroflip.pipeline.config import build_simulation, compose
 from neuroflip.sim import levelset, overlap, solvers
-
-
-@njit(cache=True)
-def factor_from_memory(nbr, diag, tau, sigma):
-    precon = np.zeros(diag.shape[0])
-    for c in range(diag.shape[0]):
-        if diag[c] == 0.0:
-            continue
-        e = diag[c]
-        for a in range(3):
-            m = nbr[c, 2 * a]
-            if m < 0:
-                continue
-            pm = precon[m]
-            e -= pm * pm
-            other = 0.0
-            for b in range(3):
-                if b != a and nbr[m, 2 * b + 1] >= 0:
-                    other += 1.0
-            e -= tau * other * pm * pm
-        if e < sigma * diag[c]:
-            e = diag[c]
-        precon[c] = 1.0 / np.sqrt(e)
-    return precon
-
-
-@njit(cache=True)
-def apply_from_memory(nbr, precon, r, z, q):
-    n = r.shape[0]
-    for c in range(n):
-        t = r[c]
-        for a in range(3):
-            m = nbr[c, 2 * a]
-            if m >= 0:
-                t += precon[m] * q[m]
-        q[c] = t * precon[c]
-    for c in range(n - 1, -1, -1):
-        t = q[c]
-        for a in range(3):
-            m = nbr[c, 2 * a + 1]
-            if m >= 0:
-                t += precon[c] * z[m]
-        z[c] = t * precon[c]
 
 
 def timed(f, k=300):
@@ -87,16 +44,18 @@ def main():
     tol, iters, _, label, singular, counts, use_mean, tau, sigma = args[10:19]
     n = nbr.shape[0]
     precon = solvers.mic0_factor(nbr, diag, tau, sigma)
-    assert np.array_equal(precon, factor_from_memory(nbr, diag, tau, sigma))
+    assert np.array_equal(precon, solvers.mic0_factor_reference(nbr, diag, tau, sigma))
     r = np.random.default_rng(0).standard_normal(n)
     z, q, z0, q0 = (np.empty(n) for _ in range(4))
     solvers.mic0_apply(nbr, precon, r, z, q)
-    apply_from_memory(nbr, precon, r, z0, q0)
+    solvers.mic0_apply_reference(nbr, precon, r, z0, q0)
     assert np.array_equal(z, z0) and np.array_equal(q, q0)
     print(f"{n} FLUID cells; the same bits from both forms")
-    print("factor, from memory:      ", timed(lambda: factor_from_memory(nbr, diag, tau, sigma)))
+    print("factor, from memory:      ",
+          timed(lambda: solvers.mic0_factor_reference(nbr, diag, tau, sigma)))
     print("factor, now:              ", timed(lambda: solvers.mic0_factor(nbr, diag, tau, sigma)))
-    print("substitutions, from memory:", timed(lambda: apply_from_memory(nbr, precon, r, z0, q0)))
+    print("substitutions, from memory:",
+          timed(lambda: solvers.mic0_apply_reference(nbr, precon, r, z0, q0)))
     print("substitutions, now:       ", timed(lambda: solvers.mic0_apply(nbr, precon, r, z, q)))
 
     def sweep():

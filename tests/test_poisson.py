@@ -156,50 +156,6 @@ def test_volume_correction_changes_the_right_hand_side_only():
     assert np.count_nonzero(d) == 3
 
 
-def _mic0_factor_from_memory(nbr, diag, tau, sigma):
-    """MIC(0)'s factor as written before 2026-12-22: every neighbour's value read from
-    memory."""
-    precon = np.zeros(diag.shape[0])
-    for c in range(diag.shape[0]):
-        if diag[c] == 0.0:
-            continue
-        e = diag[c]
-        for a in range(3):
-            m = nbr[c, 2 * a]
-            if m < 0:
-                continue
-            pm = precon[m]
-            e -= pm * pm
-            other = sum(1.0 for b in range(3) if b != a and nbr[m, 2 * b + 1] >= 0)
-            e -= tau * other * pm * pm
-        if e < sigma * diag[c]:
-            e = diag[c]
-        precon[c] = 1.0 / np.sqrt(e)
-    return precon
-
-
-def _mic0_apply_from_memory(nbr, precon, r):
-    """MIC(0)'s two substitutions as written before 2026-12-22: every neighbour's term read
-    from memory, in the order -i, -j, -k (forward) and +i, +j, +k (backward)."""
-    n = r.shape[0]
-    q, z = np.empty(n), np.empty(n)
-    for c in range(n):
-        t = r[c]
-        for a in range(3):
-            m = nbr[c, 2 * a]
-            if m >= 0:
-                t += precon[m] * q[m]
-        q[c] = t * precon[c]
-    for c in range(n - 1, -1, -1):
-        t = q[c]
-        for a in range(3):
-            m = nbr[c, 2 * a + 1]
-            if m >= 0:
-                t += precon[c] * z[m]
-        z[c] = t * precon[c]
-    return z, q
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_the_mic0_substitutions_carry_the_k_neighbour_exactly(seed):
     """``mic0_factor`` and ``mic0_apply`` keep the -k (+k) neighbour's term in a
@@ -207,7 +163,12 @@ def test_the_mic0_substitutions_carry_the_k_neighbour_exactly(seed):
     -k neighbour is the cell before) and in the numbering along k, then j, then i (every
     lower neighbour still comes first, but the -k one is a plane away, and is read from
     memory)."""
-    from neuroflip.sim.solvers import mic0_apply, mic0_factor
+    from neuroflip.sim.solvers import (
+        mic0_apply,
+        mic0_apply_reference,
+        mic0_factor,
+        mic0_factor_reference,
+    )
 
     s, _, _ = random_system(shape=(9, 8, 11), p_fluid=0.8, seed=seed, ghost=True)
     rng = np.random.default_rng(seed)
@@ -221,11 +182,12 @@ def test_the_mic0_substitutions_carry_the_k_neighbour_exactly(seed):
     chained = 0
     for nbr, diag in ((s.nbr, s.diag), (kmajor, kmajor_diag)):
         precon = mic0_factor(nbr, diag, 0.97, 0.25)
-        np.testing.assert_array_equal(precon, _mic0_factor_from_memory(nbr, diag, 0.97, 0.25))
+        np.testing.assert_array_equal(precon, mic0_factor_reference(nbr, diag, 0.97, 0.25))
         r = rng.standard_normal(s.n)
         z, q = np.empty(s.n), np.empty(s.n)
         mic0_apply(nbr, precon, r, z, q)
-        want_z, want_q = _mic0_apply_from_memory(nbr, precon, r)
+        want_z, want_q = np.empty(len(r)), np.empty(len(r))
+        mic0_apply_reference(nbr, precon, r, want_z, want_q)
         np.testing.assert_array_equal(q, want_q)
         np.testing.assert_array_equal(z, want_z)
         chained += int(np.sum(nbr[:, 4] == np.arange(s.n) - 1))

@@ -101,6 +101,55 @@ def mic0_factor(nbr, diag, tau, sigma):
 
 
 @njit(cache=True)
+def mic0_factor_reference(nbr, diag, tau, sigma):
+    """``mic0_factor`` as written before 2026-12-22, every neighbour's value read from
+    memory: the reference the test and ``scripts/issue12_mic0.py`` check it against (the
+    same bits)."""
+    precon = np.zeros(diag.shape[0])
+    for c in range(diag.shape[0]):
+        if diag[c] == 0.0:
+            continue
+        e = diag[c]
+        for a in range(3):
+            m = nbr[c, 2 * a]
+            if m < 0:
+                continue
+            pm = precon[m]
+            e -= pm * pm
+            other = 0.0
+            for b in range(3):
+                if b != a and nbr[m, 2 * b + 1] >= 0:
+                    other += 1.0
+            e -= tau * other * pm * pm
+        if e < sigma * diag[c]:
+            e = diag[c]
+        precon[c] = 1.0 / np.sqrt(e)
+    return precon
+
+
+@njit(cache=True)
+def mic0_apply_reference(nbr, precon, r, z, q):
+    """``mic0_apply`` as written before 2026-12-22, every neighbour's term read from memory,
+    in the order -i, -j, -k (forward) and +i, +j, +k (backward): the reference the test and
+    ``scripts/issue12_mic0.py`` check it against (the same bits)."""
+    n = r.shape[0]
+    for c in range(n):
+        t = r[c]
+        for a in range(3):
+            m = nbr[c, 2 * a]
+            if m >= 0:
+                t += precon[m] * q[m]
+        q[c] = t * precon[c]
+    for c in range(n - 1, -1, -1):
+        t = q[c]
+        for a in range(3):
+            m = nbr[c, 2 * a + 1]
+            if m >= 0:
+                t += precon[c] * z[m]
+        z[c] = t * precon[c]
+
+
+@njit(cache=True)
 def mic0_apply(nbr, precon, r, z, q):
     """z = (L L^T)^-1 r with the MIC(0) factor: forward then backward substitution.
 
