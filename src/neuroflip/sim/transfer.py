@@ -421,7 +421,7 @@ def _colour_runs(cuts, colour, T):
     colour) cut into T contiguous runs holding about equal numbers of particles: run t is
     c in [runs[t], runs[t + 1]). Each cut lies at the chunk boundary whose particle count
     before it is nearest t / T of the colour's."""
-    m = (cuts.shape[0] - 1 - colour + 1) // 2
+    m = (cuts.shape[0] - colour) // 2  # (the chunks colour, colour + 2, ... < nch)
     before = np.zeros(m + 1, np.int64)
     for c in range(m):
         ch = 2 * c + colour
