@@ -1058,6 +1058,46 @@ def test_vector_splats_are_the_scalar_expressions_to_the_bit():
         assert got.tobytes() == want.tobytes()
 
 
+def test_vector_samples_are_sample_flat_to_the_bit():
+    """``simd.sample_pairs`` / ``sample_two``, in a kernel compiled as g2p_advect is
+    (fastmath={"contract"}), give ``interp.sample_flat``'s numbers there, bit for bit:
+    one field, and two fields at one point; on random grids, offsets and fractions,
+    the fractions 0 and 1 included."""
+    from numba import njit
+
+    from neuroflip.sim.interp import sample_flat
+    from neuroflip.sim.simd import sample_pairs, sample_two
+
+    @njit(fastmath={"contract"})
+    def scalar(f, g, bs, fr, s0, s1, out):
+        for n in range(bs.shape[0]):
+            b = np.uint64(bs[n])
+            out[n, 0] = sample_flat(f, b, s0, s1, fr[n, 0], fr[n, 1], fr[n, 2])
+            out[n, 1] = sample_flat(g, b, s0, s1, fr[n, 0], fr[n, 1], fr[n, 2])
+
+    @njit(fastmath={"contract"})
+    def vector(f, g, bs, fr, s0, s1, one, two):
+        for n in range(bs.shape[0]):
+            b = np.uint64(bs[n])
+            one[n, 0] = sample_pairs(f, b, s0, s1, fr[n, 0], fr[n, 1], fr[n, 2])
+            one[n, 1] = sample_pairs(g, b, s0, s1, fr[n, 0], fr[n, 1], fr[n, 2])
+            two[n, 0], two[n, 1] = sample_two(f, g, b, s0, s1, fr[n, 0], fr[n, 1], fr[n, 2])
+
+    rng = np.random.default_rng(29)
+    nx, ny, nz = 9, 8, 7
+    f, g = rng.standard_normal(nx * ny * nz), 1e3 * rng.standard_normal(nx * ny * nz)
+    s0, s1 = np.uint64(ny * nz), np.uint64(nz)
+    i, j, k = (rng.integers(0, m - 1, 4000) for m in (nx, ny, nz))
+    bs = (i * ny * nz + j * nz + k).astype(np.uint64)
+    fr = rng.random((4000, 3))
+    fr[:200] = np.round(fr[:200])  # (corners and edges: fractions 0 and 1)
+    want, one, two = np.empty((4000, 2)), np.empty((4000, 2)), np.empty((4000, 2))
+    scalar(f, g, bs, fr, s0, s1, want)
+    vector(f, g, bs, fr, s0, s1, one, two)
+    assert one.tobytes() == want.tobytes()
+    assert two.tobytes() == want.tobytes()
+
+
 def test_velocity_plus_displacement_over_the_box():
     """sim.volume_path=mid's grids: u + d / dt on the box's faces of each axis (numpy's
     value, bit for bit), d untouched beyond them."""

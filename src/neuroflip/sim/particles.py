@@ -11,13 +11,13 @@ from neuroflip.sim.interp import (
     gradient,
     mac_bases,
     sample,
-    sample_flat,
     sample_pair_flat,
     sample_velocity,
     sample_velocity_flat,
     strides_u,
 )
 from neuroflip.sim.sched import fetch_add
+from neuroflip.sim.simd import sample_pairs
 
 
 def seed_particles(liquid_mask_fn, solid, dx, rng, jitter=1.0, surface_band=0.0):
@@ -94,6 +94,21 @@ def _rk2_target(uf, vf, wf, x, y, z, dt, inv_dx, nx, ny, nz):
     a, b, c = sample_velocity_flat(uf, vf, wf, x + 0.5 * dt * a, y + 0.5 * dt * b,
                                    z + 0.5 * dt * c, inv_dx, nx, ny, nz)
     return x + dt * a, y + dt * b, z + dt * c
+
+
+@njit(inline="always", cache=True)
+def _sample_velocity_pairs(uf, vf, wf, x, y, z, inv_dx, nx, ny, nz):
+    """``interp.sample_velocity_flat`` with each sample's k-pairs as vectors
+    (``simd.sample_pairs``): its numbers in a kernel compiled with fastmath={"contract"}
+    (g2p_advect), for such kernels only."""
+    i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(x, y, z, inv_dx, nx, ny, nz)
+    s0, s1 = strides_u(nx + 1, ny, nz)
+    a = sample_pairs(uf, i * s0 + cj * s1 + ck, s0, s1, fx, cfy, cfz)
+    s0, s1 = strides_u(nx, ny + 1, nz)
+    b = sample_pairs(vf, ci * s0 + j * s1 + ck, s0, s1, cfx, fy, cfz)
+    s0, s1 = strides_u(nx, ny, nz + 1)
+    c = sample_pairs(wf, ci * s0 + cj * s1 + k, s0, s1, cfx, cfy, fz)
+    return a, b, c
 
 
 @njit(parallel=True, cache=True)
@@ -173,8 +188,10 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     count, from the caller: a kernel calling ``numba.get_num_threads`` is not cached; 0,
     one per piece); ``cuts`` (S + 1 indices, empty: pieces of equal size): where each
     piece begins (the caller's ranges, whose bounds it reads: P2G's chunks). The grids
-    are read through their flat views (``interp.sample_flat``): the numbers of ``g2p``
-    then ``advect`` but for the rounding of the fused multiply-adds (within 1e-15)."""
+    are read through their flat views, each sample's k-pairs as vectors
+    (``simd.sample_pairs``, the numbers of ``interp.sample_flat`` here): the numbers of
+    ``g2p`` then ``advect`` but for the rounding of the fused multiply-adds (within
+    1e-15)."""
     if du is None:  # (numba prunes the branch the argument's type rules out)
         displace = False
         df, dvf, dwf = u.reshape(-1), v.reshape(-1), w.reshape(-1)
@@ -218,17 +235,17 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
                 pv, ov = sample_pair_flat(vf, vof, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
                 pw, ow = sample_pair_flat(wf, wof, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
                 if from_start:  # (sample_velocity's arithmetic, G2P's corners)
-                    qa = sample_flat(df, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
-                    qb = sample_flat(dvf, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
-                    qc = sample_flat(dwf, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
+                    qa = sample_pairs(df, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
+                    qb = sample_pairs(dvf, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
+                    qc = sample_pairs(dwf, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
                 else:
                     qa, qb, qc = 0.0, 0.0, 0.0
                 vel[p, 0] = (1.0 - r) * pu + r * (vel[p, 0] + (pu - ou))
                 vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
                 vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
                 # the RK2 midpoint step (as ``advect``)
-                a, b, c = sample_velocity_flat(mf, mvf, mwf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
-                                               z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
+                a, b, c = _sample_velocity_pairs(mf, mvf, mwf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
+                                                 z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
                 nxp, nyp, nzp = _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent,
                                       open_mask)
                 if from_start and not gone[p]:  # (``displace``)

@@ -1,5 +1,5 @@
-"""Short-vector forms of the particle kernels' splats and of the pressure MLP's dense
-layers (numba intrinsics).
+"""Short-vector forms of the particle kernels' splats and samples and of the pressure
+MLP's dense layers (numba intrinsics).
 
 P2G adds, per particle and face, a weight and a weighted velocity to each of eight box
 entries; the interleaved buffers hold them side by side (weight, weight * velocity) for
@@ -80,6 +80,97 @@ def splat_cells(typingctx, buf, b, di, dj, fx, fy, fz, scale):
     scalar expression, the k-pairs as one vector of two."""
     return _corner_splat(buf, b, di, dj, fx, fy, fz, scale, lambda builder, gz, fz, m, one: (
         _lanes(builder, (gz, fz)), _lanes(builder, (m, m))))
+
+
+# ---------------------------------------------------------------- G2P's samples
+# The gathers' k-pairs (offsets b and b + 1, side by side in memory) read as one vector
+# and interpolated lane by lane: the nested lerps of ``interp.sample_flat``, each lane's
+# operations the scalar expression's. Their products and sums carry LLVM's ``contract``
+# flag, as those of a kernel compiled with fastmath={"contract"} do, so the backend fuses
+# them into multiply-adds as it fuses the scalar ones: the numbers of sample_flat in such
+# a kernel, bit for bit (test_fast_kernels). For those kernels only: in one compiled
+# without the flag, the scalar expression rounds each product and these would not.
+
+_CONTRACT = ("contract",)
+
+
+def _load_vec(builder, data, offset, width):
+    vt = ir.VectorType(ir.DoubleType(), width)
+    return builder.load(builder.bitcast(builder.gep(data, [offset]), vt.as_pointer()), align=8)
+
+
+def _lerp(builder, a, b, g, f):
+    """a * g + b * f (with g = 1 - f: the lerp as sample_flat writes it), contractible."""
+    return builder.fadd(builder.fmul(a, g, flags=_CONTRACT), builder.fmul(b, f, flags=_CONTRACT),
+                        flags=_CONTRACT)
+
+
+def _sample_typed(f, b, s0, s1, fx, fy, fz):
+    return (_is_flat_f64(f) and all(isinstance(t, types.Integer) for t in (b, s0, s1))
+            and all(t == types.float64 for t in (fx, fy, fz)))
+
+
+def _pair_lerps(builder, load, b, s0, s1, fx, fy, fz, width):
+    """The x and y lerps of a trilinear sample whose k-pairs are ``load(offset)`` vectors
+    of ``width`` lanes: the vector of (c0, c1) pairs, and (1 - fz, fz)."""
+    one = ir.Constant(ir.DoubleType(), 1.0)
+    gx, gy, gz = (builder.fsub(one, t) for t in (fx, fy, fz))
+    b10 = builder.add(b, s0)
+    v00, v10 = load(b), load(b10)
+    v01, v11 = load(builder.add(b, s1)), load(builder.add(b10, s1))
+    GX, FX, GY, FY = (_lanes(builder, (t,) * width) for t in (gx, fx, gy, fy))
+    c0 = _lerp(builder, v00, v10, GX, FX)  # (c00, c01): the k and k + 1 lerps along x
+    c1 = _lerp(builder, v01, v11, GX, FX)  # (c10, c11)
+    return _lerp(builder, c0, c1, GY, FY), gz  # (c0, c1) per field
+
+
+@intrinsic
+def sample_pairs(typingctx, f, b, s0, s1, fx, fy, fz):
+    """``interp.sample_flat(f, b, s0, s1, fx, fy, fz)`` with each corner's k-pair loaded
+    and lerped as one vector of two (for kernels compiled with fastmath={"contract"})."""
+    if not _sample_typed(f, b, s0, s1, fx, fy, fz):
+        return None
+    sig = types.float64(f, b, s0, s1, fx, fy, fz)
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        c, gz = _pair_lerps(builder, lambda off: _load_vec(builder, data, off, 2), *args[1:], 2)
+        i32 = ir.IntType(32)
+        c0 = builder.extract_element(c, ir.Constant(i32, 0))
+        c1 = builder.extract_element(c, ir.Constant(i32, 1))
+        return _lerp(builder, c0, c1, gz, args[6])
+
+    return sig, codegen
+
+
+@intrinsic
+def sample_two(typingctx, f, g, b, s0, s1, fx, fy, fz):
+    """(``sample_flat(f, ...)``, ``sample_flat(g, ...)``) of two fields of one shape at one
+    point (G2P's u and u_old): each corner's k-pairs of both as one vector of four,
+    (f_k, f_k+1, g_k, g_k+1), lerped along x and y, then the z lerps of both as one of
+    two (for kernels compiled with fastmath={"contract"})."""
+    if not (_sample_typed(f, b, s0, s1, fx, fy, fz) and g == f):
+        return None
+    sig = types.UniTuple(types.float64, 2)(f, g, b, s0, s1, fx, fy, fz)
+
+    def codegen(context, builder, signature, args):
+        fd, gd = (context.make_array(t)(context, builder, a).data
+                  for t, a in zip(signature.args[:2], args[:2]))
+        i32 = ir.IntType(32)
+        cat = ir.Constant(ir.VectorType(i32, 4), [0, 1, 2, 3])
+
+        def load(off):
+            return builder.shuffle_vector(_load_vec(builder, fd, off, 2),
+                                          _load_vec(builder, gd, off, 2), cat)
+
+        c, gz = _pair_lerps(builder, load, *args[2:], 4)  # (c0, c1 of f, c0, c1 of g)
+        c0 = builder.shuffle_vector(c, c, ir.Constant(ir.VectorType(i32, 2), [0, 2]))
+        c1 = builder.shuffle_vector(c, c, ir.Constant(ir.VectorType(i32, 2), [1, 3]))
+        r = _lerp(builder, c0, c1, _lanes(builder, (gz, gz)), _lanes(builder, (args[7],) * 2))
+        return context.make_tuple(builder, signature.return_type,
+                                  [builder.extract_element(r, ir.Constant(i32, q)) for q in (0, 1)])
+
+    return sig, codegen
 
 
 # ---------------------------------------------------------------- the MLP's dense layers
