@@ -118,33 +118,6 @@ def sample_flat(f, b, s0, s1, fx, fy, fz):
 
 
 @njit(inline="always", cache=True)
-def sample_pair_flat(f, g, b, s0, s1, fx, fy, fz):
-    """Trilinear values of two fields of one shape (f, g: flat, strides (s0, s1, 1)) at flat
-    offset b, with shared weights: the eight corner weights, summed corner by corner
-    (G2P's u and u_old)."""
-    one = np.uint64(1)
-    gx = 1.0 - fx
-    gy = 1.0 - fy
-    gz = 1.0 - fz
-    w000 = gx * gy * gz
-    w100 = fx * gy * gz
-    w010 = gx * fy * gz
-    w110 = fx * fy * gz
-    w001 = gx * gy * fz
-    w101 = fx * gy * fz
-    w011 = gx * fy * fz
-    w111 = fx * fy * fz
-    b1 = b + s0
-    b2 = b + s1
-    b3 = b1 + s1
-    a = (f[b] * w000 + f[b1] * w100 + f[b2] * w010 + f[b3] * w110 + f[b + one] * w001
-         + f[b1 + one] * w101 + f[b2 + one] * w011 + f[b3 + one] * w111)
-    c = (g[b] * w000 + g[b1] * w100 + g[b2] * w010 + g[b3] * w110 + g[b + one] * w001
-         + g[b1 + one] * w101 + g[b2 + one] * w011 + g[b3 + one] * w111)
-    return a, c
-
-
-@njit(inline="always", cache=True)
 def mac_bases(x, y, z, inv_dx, nx, ny, nz):
     """A world point's lower indices and fractions on the MAC grid of nx x ny x nz cells:
     (i, fx) on the faces (offset 0) and (ci, cfx) at the centres (offset 1/2) of each

@@ -11,13 +11,12 @@ from neuroflip.sim.interp import (
     gradient,
     mac_bases,
     sample,
-    sample_pair_flat,
     sample_velocity,
     sample_velocity_flat,
     strides_u,
 )
 from neuroflip.sim.sched import fetch_add
-from neuroflip.sim.simd import sample_pairs
+from neuroflip.sim.simd import sample_pairs, sample_two
 
 
 def seed_particles(liquid_mask_fn, solid, dx, rng, jitter=1.0, surface_band=0.0):
@@ -164,7 +163,10 @@ EQUAL_PIECES = np.zeros(0, np.int64)  # (g2p_advect's cuts: S pieces of equal si
 # G2P's samples as fused multiply-adds (LLVM contracts a * b + c where it may): the pass
 # takes 1/1.12 as long on the Zen 4 VM of 2026-12-21 (scripts/issue12_kernel_ab.py), for
 # products rounded once instead of twice (positions and velocities within 1e-15 of the
-# separate passes', not to the bit)
+# separate passes', not to the bit). Since 2026-12-23 G2P's samples of u and u_old are
+# sample_flat's nested lerps, both fields' k-pairs in one vector (simd.sample_two), where
+# they were a sum of eight weighted corners: 1/1.11 as long alone on the AVX2 EPYC
+# (velocities within 3e-15 of the sums')
 @njit(parallel=True, cache=True, fastmath={"contract"})
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
                gone, key, shape, bounds, du=None, dv=None, dw=None, path=0, threads=0,
@@ -231,9 +233,10 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
                 x, y, z = pos[p, 0], pos[p, 1], pos[p, 2]
                 i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(x, y, z, inv_dx, nx,
                                                                            ny, nz)
-                pu, ou = sample_pair_flat(uf, uof, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
-                pv, ov = sample_pair_flat(vf, vof, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
-                pw, ow = sample_pair_flat(wf, wof, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
+                # u and u_old at once (simd.sample_two: sample_flat of each)
+                pu, ou = sample_two(uf, uof, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
+                pv, ov = sample_two(vf, vof, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
+                pw, ow = sample_two(wf, wof, ci * sw0 + cj * sw1 + k, sw0, sw1, cfx, cfy, fz)
                 if from_start:  # (sample_velocity's arithmetic, G2P's corners)
                     qa = sample_pairs(df, i * su0 + cj * su1 + ck, su0, su1, fx, cfy, cfz)
                     qb = sample_pairs(dvf, ci * sv0 + j * sv1 + ck, sv0, sv1, cfx, fy, cfz)
