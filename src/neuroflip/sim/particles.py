@@ -165,8 +165,8 @@ EQUAL_PIECES = np.zeros(0, np.int64)  # (g2p_advect's cuts: S pieces of equal si
 # products rounded once instead of twice (positions and velocities within 1e-15 of the
 # separate passes', not to the bit). Since 2026-12-23 G2P's samples of u and u_old are
 # sample_flat's nested lerps, both fields' k-pairs in one vector (simd.sample_two), where
-# they were a sum of eight weighted corners: 1/1.11 as long alone on the AVX2 EPYC
-# (velocities within 3e-15 of the sums')
+# they were a sum of eight weighted corners: the kernel 1/1.11 as long alone on one thread
+# of the AVX2 EPYC (velocities within 3e-15 of the sums')
 @njit(parallel=True, cache=True, fastmath={"contract"})
 def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, extent, open_mask,
                gone, key, shape, bounds, du=None, dv=None, dw=None, path=0, threads=0,
@@ -191,7 +191,8 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
     one per piece); ``cuts`` (S + 1 indices, empty: pieces of equal size): where each
     piece begins (the caller's ranges, whose bounds it reads: P2G's chunks). The grids
     are read through their flat views, each sample's k-pairs as vectors
-    (``simd.sample_pairs``, the numbers of ``interp.sample_flat`` here): the numbers of
+    (``simd.sample_two``, ``simd.sample_pairs``: the numbers of ``interp.sample_flat``
+    here): the numbers of
     ``g2p`` then ``advect`` but for the rounding of the fused multiply-adds (within
     1e-15)."""
     if du is None:  # (numba prunes the branch the argument's type rules out)
