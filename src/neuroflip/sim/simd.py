@@ -112,7 +112,7 @@ def _sample_typed(f, b, s0, s1, fx, fy, fz):
 
 def _pair_lerps(builder, load, b, s0, s1, fx, fy, fz, width):
     """The x and y lerps of a trilinear sample whose k-pairs are ``load(offset)`` vectors
-    of ``width`` lanes: the vector of (c0, c1) pairs, and (1 - fz, fz)."""
+    of ``width`` lanes: the vector of (c0, c1) pairs, and 1 - fz for the z lerp."""
     one = ir.Constant(ir.DoubleType(), 1.0)
     gx, gy, gz = (builder.fsub(one, t) for t in (fx, fy, fz))
     b10 = builder.add(b, s0)
