@@ -13,7 +13,7 @@
 # tree's .venv; numba compiles REV's kernels on its first run (its cache lies in the
 # worktree), so that first round is a warm-up and is not printed.
 set -euo pipefail
-rev=${1:?usage: bash scripts/bench_against.sh REV [N]}
+rev=${1:?usage: bash scripts/bench_against.sh REV [N] [step|sim]}
 n=${2:-3}
 mode=${3:-step}
 case $mode in step|sim) ;; *) echo "MODE is step or sim, not $mode" >&2; exit 1 ;; esac

@@ -27,6 +27,7 @@ import time
 import numba
 import numpy as np
 from hydra import compose, initialize_config_dir
+from kernel_calls import last_call, restorer
 
 from neuroflip.bench.timing import _warmed
 from neuroflip.pipeline.config import CONF_DIR
@@ -56,33 +57,14 @@ def main():
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         cfg = compose("bench")
     numba.set_num_threads(args.threads)
-    sim = _warmed(cfg, 80, 30, 20)
-    calls = []
-
-    def spy(*a, **k):
-        calls.append(([x.copy() if isinstance(x, np.ndarray) else x for x in a], dict(k)))
-        return kernel(*a, **k)
-
-    setattr(mod, args.kernel, spy)
-    try:
-        sim.advance_frame()
-    finally:
-        setattr(mod, args.kernel, kernel)
-    if not calls:
-        raise SystemExit(f"{args.kernel} was not called in a frame")
-    a, kw = calls[-1]
+    a, kw = last_call(_warmed(cfg, 80, 30, 20), args.module, args.kernel)
     kw = {**kw, **{k: ast.literal_eval(v) for k, v in (e.split("=", 1) for e in args.base)}}
-    saved = [x.copy() if isinstance(x, np.ndarray) else None for x in a]
+    reset = restorer(a)
     a2 = [None if i in args.none else x for i, x in enumerate(a)]
     for e in args.zeros:
         i, ref = (int(x) for x in e.split("="))
         a2[i] = np.zeros(a[ref].shape, np.uint8)
     kw2 = {**kw, **{k: ast.literal_eval(v) for k, v in (e.split("=", 1) for e in args.set)}}
-
-    def reset():
-        for x, s in zip(a, saved):
-            if s is not None:
-                x[...] = s
 
     opts = {k: v for k, v in kernel.targetoptions.items() if k in ("parallel", "fastmath")}
     flags = {f for f in args.flags.split(",") if f}

@@ -34,33 +34,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def capture(module, kernel, solver, path):
     """The kernel's last call in one frame after the bench's warm-up, pickled to path."""
-    import importlib
-
     from hydra import compose, initialize_config_dir
+    from kernel_calls import last_call
 
     from neuroflip.bench.timing import _warmed
     from neuroflip.pipeline.config import CONF_DIR
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         cfg = compose("bench", overrides=[f"solver={solver}"])
-    sim = _warmed(cfg, 80, 30, 20)
-    mod = importlib.import_module(f"neuroflip.sim.{module}")
-    fn = getattr(mod, kernel)
-    calls = []
-
-    def spy(*a, **k):
-        calls.append(([x.copy() if isinstance(x, np.ndarray) else x for x in a], dict(k)))
-        return fn(*a, **k)
-
-    setattr(mod, kernel, spy)
-    try:
-        sim.advance_frame()
-    finally:
-        setattr(mod, kernel, fn)
-    if not calls:
-        raise SystemExit(f"{kernel} was not called in a frame")
+    call = last_call(_warmed(cfg, 80, 30, 20), module, kernel)
     with open(path, "wb") as f:
-        pickle.dump(calls[-1], f)
+        pickle.dump(call, f)
 
 
 def time_kernel(module, kernel, path, repeats, out):
@@ -68,17 +52,13 @@ def time_kernel(module, kernel, path, repeats, out):
     each call); the outputs of one call pickled to out."""
     import importlib
 
+    from kernel_calls import restorer
+
     mod = importlib.import_module(f"neuroflip.sim.{module}")
     fn = getattr(mod, kernel)
     with open(path, "rb") as f:
         a, kw = pickle.load(f)
-    saved = [x.copy() if isinstance(x, np.ndarray) else None for x in a]
-
-    def reset():
-        for x, s in zip(a, saved):
-            if s is not None:
-                x[...] = s
-
+    reset = restorer(a)
     reset()
     fn(*a, **kw)
     with open(out, "wb") as f:

@@ -9,6 +9,8 @@ range, so weights always sum to one (mass is never lost at the walls).
 import numpy as np
 from numba import njit
 
+from neuroflip.sim.simd import sample_pairs
+
 # Sample offsets per staggered component (u, v, w) and for cell centres.
 OFFSETS = np.array([[0.0, 0.5, 0.5], [0.5, 0.0, 0.5], [0.5, 0.5, 0.0], [0.5, 0.5, 0.5]])
 
@@ -135,14 +137,28 @@ def mac_bases(x, y, z, inv_dx, nx, ny, nz):
 
 
 @njit(inline="always", cache=True)
-def sample_velocity_flat(uf, vf, wf, x, y, z, inv_dx, nx, ny, nz):
+def sample_velocity_flat(uf, vf, wf, x, y, z, inv_dx, nx, ny, nz, pairs=False):
     """``sample_velocity`` through the grids' flat views (uf, vf, wf of an nx x ny x nz
-    MAC grid)."""
+    MAC grid). ``pairs`` (a constant at the call: the inlined branch folds away): each
+    sample reads its corners' k-pairs as vectors (``simd.sample_pairs``), the same numbers
+    in a kernel compiled with fastmath={"contract"} (g2p_advect) and only there."""
     i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(x, y, z, inv_dx, nx, ny, nz)
     s0, s1 = strides_u(nx + 1, ny, nz)
-    a = sample_flat(uf, i * s0 + cj * s1 + ck, s0, s1, fx, cfy, cfz)
+    q = i * s0 + cj * s1 + ck
+    if pairs:
+        a = sample_pairs(uf, q, s0, s1, fx, cfy, cfz)
+    else:
+        a = sample_flat(uf, q, s0, s1, fx, cfy, cfz)
     s0, s1 = strides_u(nx, ny + 1, nz)
-    b = sample_flat(vf, ci * s0 + j * s1 + ck, s0, s1, cfx, fy, cfz)
+    q = ci * s0 + j * s1 + ck
+    if pairs:
+        b = sample_pairs(vf, q, s0, s1, cfx, fy, cfz)
+    else:
+        b = sample_flat(vf, q, s0, s1, cfx, fy, cfz)
     s0, s1 = strides_u(nx, ny, nz + 1)
-    c = sample_flat(wf, ci * s0 + cj * s1 + k, s0, s1, cfx, cfy, fz)
+    q = ci * s0 + cj * s1 + k
+    if pairs:
+        c = sample_pairs(wf, q, s0, s1, cfx, cfy, fz)
+    else:
+        c = sample_flat(wf, q, s0, s1, cfx, cfy, fz)
     return a, b, c

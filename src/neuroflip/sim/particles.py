@@ -95,21 +95,6 @@ def _rk2_target(uf, vf, wf, x, y, z, dt, inv_dx, nx, ny, nz):
     return x + dt * a, y + dt * b, z + dt * c
 
 
-@njit(inline="always", cache=True)
-def _sample_velocity_pairs(uf, vf, wf, x, y, z, inv_dx, nx, ny, nz):
-    """``interp.sample_velocity_flat`` with each sample's k-pairs as vectors
-    (``simd.sample_pairs``): its numbers in a kernel compiled with fastmath={"contract"}
-    (g2p_advect), for such kernels only."""
-    i, j, k, ci, cj, ck, fx, fy, fz, cfx, cfy, cfz = mac_bases(x, y, z, inv_dx, nx, ny, nz)
-    s0, s1 = strides_u(nx + 1, ny, nz)
-    a = sample_pairs(uf, i * s0 + cj * s1 + ck, s0, s1, fx, cfy, cfz)
-    s0, s1 = strides_u(nx, ny + 1, nz)
-    b = sample_pairs(vf, ci * s0 + j * s1 + ck, s0, s1, cfx, fy, cfz)
-    s0, s1 = strides_u(nx, ny, nz + 1)
-    c = sample_pairs(wf, ci * s0 + cj * s1 + k, s0, s1, cfx, cfy, fz)
-    return a, b, c
-
-
 @njit(parallel=True, cache=True)
 def advect(pos, u, v, w, dx, dt, extent, open_mask, gone, ua=None, va=None, wa=None):
     """Midpoint (RK2) advection through the grid velocity; walls clamp, open sides flag
@@ -248,8 +233,8 @@ def g2p_advect(pos, vel, u, v, w, u_old, v_old, w_old, dx, dt, flip_ratio, exten
                 vel[p, 1] = (1.0 - r) * pv + r * (vel[p, 1] + (pv - ov))
                 vel[p, 2] = (1.0 - r) * pw + r * (vel[p, 2] + (pw - ow))
                 # the RK2 midpoint step (as ``advect``)
-                a, b, c = _sample_velocity_pairs(mf, mvf, mwf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
-                                                 z + 0.5 * dt * pw, inv_dx, nx, ny, nz)
+                a, b, c = sample_velocity_flat(mf, mvf, mwf, x + 0.5 * dt * pu, y + 0.5 * dt * pv,
+                                               z + 0.5 * dt * pw, inv_dx, nx, ny, nz, True)
                 nxp, nyp, nzp = _move(pos, gone, p, x + dt * a, y + dt * b, z + dt * c, eps, extent,
                                       open_mask)
                 if from_start and not gone[p]:  # (``displace``)
