@@ -1118,7 +1118,9 @@ def test_overlap_gives_the_same_frames(monkeypatch):
     """sim.overlap=on: the network's inside sweep beside the position solve's factor and
     first PCG pass (two tasks of one parallel region) runs once a substep and gives the
     frames of sim.overlap=off to round-off (the PCG pass's dot products split otherwise
-    on one thread; the sweep is the same bit for bit)."""
+    on one thread; the sweep is the same bit for bit). Its first task also finishes the
+    converged passes (the potential's rescatter and the displacement's gradient, done[0]
+    = 1): at least one of them here, so that path is what the frames compare."""
     from neuroflip.learn.nn_solver import NNSolver
     from neuroflip.sim import simulation
 
@@ -1126,8 +1128,8 @@ def test_overlap_gives_the_same_frames(monkeypatch):
     kernel = simulation.overlap.sweep_beside_pcg
 
     def counted(*args):
-        calls.append(1)
-        return kernel(*args)
+        kernel(*args)
+        calls.append(int(args[-1][0]))  # (done)
 
     monkeypatch.setattr(simulation.overlap, "sweep_beside_pcg", counted)
     rows = {}
@@ -1139,6 +1141,7 @@ def test_overlap_gives_the_same_frames(monkeypatch):
         if mode == "off":
             assert not calls
     assert len(calls) == sum(r["substeps"] for r in rows["on"])
+    assert sum(calls) >= 1
     for a, b in zip(rows["off"], rows["on"]):
         assert a["substeps"] == b["substeps"] and a["particles"] == b["particles"]
         assert abs(a["volume_ratio"] - b["volume_ratio"]) < 1e-9

@@ -16,22 +16,44 @@ solve's tolerance of 0.1.
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit, prange
 
+from neuroflip.sim import poisson
 from neuroflip.sim.levelset import sweep_serial
 from neuroflip.sim.solvers import mic0_factor, pcg_kernel
+
+# serial builds of the parallel kernels task 0 calls after its PCG pass (prange runs as
+# range: the same arithmetic per cell; the norms sum in one order). Not cached on their
+# own: the region's cache holds their code. The gradient's is built without numba's
+# reference counting (numba's _nrt option; it allocates nothing): with it, the serial
+# build kept reference-count updates of its array arguments in the loop over the cells
+# and took 3.2 ms where the parallel build on one thread takes 0.22 (0.24 without).
+_norm2 = njit(poisson.norm2.py_func)
+_residual_norm = njit(poisson.residual_norm.py_func)
+_rescatter = njit(poisson.rescatter_to_grid.py_func)
+_gradient = njit(_nrt=False)(poisson._apply_gradient_cells.py_func)
 
 
 @njit(parallel=True, cache=True)
 def sweep_beside_pcg(dist, state, dirty, rlo, rhi, band, nbr, diag, b, x, tol, max_iters,
-                     precon, label, singular, counts, use_mean, tau, sigma, it_out):
+                     precon, label, singular, counts, use_mean, tau, sigma, it_out,
+                     d_hat, finish, scatter, q_prev, old_cells, cells, du, dv, dw, index, lo, dx,
+                     flags, open_mask, phi, theta_min, done):
     """Task 1: the eight sweeps over (dist, state, dirty, rlo, rhi) on its thread
     (``levelset.sweep_serial``). Task 0: precon = MIC(0)(nbr, diag) and one
     ``pcg_kernel`` pass on A x = b from x (in place), its vector kernels on its thread;
-    its iterations in it_out[0]. Neither calls a parallel kernel: numba's omp layer
-    enables nesting, so each would start a team of two more threads (four spinning on two
-    cores: 2-28 ms a call, where the work is 1.2; a process whose torch had run a parallel
-    op first did not show it)."""
+    its iterations in it_out[0]. Then, with ``finish``, what the step does next with a
+    solution that ``PCGSolver.finish`` would take at once (its true relative residual
+    ||d_hat - L x|| / ||d_hat|| within tol, or the iterations spent): with ``scatter``,
+    x rescattered into q_prev (zero but at old_cells before); its displacement gradient
+    assigned to (du, dv, dw) at the FLUID cells' faces (``poisson.
+    apply_displacement_gradient``, assign=True); done[0] = 1. That reads phi at the seeds
+    only, which the sweep leaves as they are, and takes task 0's slack: the sweep is the
+    longer task (1.6 against 1.0 ms at R = 80). Neither task calls a parallel kernel:
+    numba's omp layer enables nesting, so each would start a team of two more threads
+    (four spinning on two cores: 2-28 ms a call, where the work is 1.2; a process whose
+    torch had run a parallel op first did not show it)."""
     for t in prange(2):
         if t == 1:
             sweep_serial(dist, state, dirty, rlo, rhi, band)
@@ -42,3 +64,13 @@ def sweep_beside_pcg(dist, state, dirty, rlo, rhi, band, nbr, diag, b, x, tol, m
             it, _ = pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular,
                                counts, use_mean, True)
             it_out[0] = it
+            if finish:
+                nd = _norm2(d_hat)
+                nr = _residual_norm(d_hat, x, nbr, diag)
+                res = nr / nd if nd > 0.0 else (0.0 if nr == 0.0 else np.inf)
+                if res <= tol or it >= max_iters:
+                    if scatter:
+                        _rescatter(x, cells, old_cells, q_prev)
+                    _gradient(du, dv, dw, cells, nbr, index, x, lo, dx, flags, open_mask,
+                              phi, theta_min, True)
+                    done[0] = 1

@@ -448,7 +448,11 @@ class Simulation:
         On the FLUID faces only: ``_extrapolate_after_projection`` fills the rest."""
         started, self._volume_started = self._volume_started, None
         if started is not None:  # (sim.overlap: its factor and first pass are done)
-            q_sys, x, precon, total = started
+            q_sys, x, precon, total, done = started
+            if done:  # (and what follows here, on the sweep's other thread: the fast path)
+                if self.params.volume_warm_start:
+                    self._q_cells = q_sys.cells
+                return self._disp
             q = self._volume_solver.finish(q_sys, x, precon, total)[0]
         else:
             prepared = self._volume_system(system)
@@ -490,17 +494,25 @@ class Simulation:
 
     def _sweep_beside_volume_solve(self, pending, q_sys, x0):
         """sim.overlap: the level set's pending inside sweep on one thread, the position
-        solve's MIC(0) factor and first PCG pass on the other (sim/overlap.py); then the
-        swept distances written. Returns what ``_volume_displacement`` finishes from."""
+        solve's MIC(0) factor and first PCG pass on the other (sim/overlap.py), which on
+        the fast path also takes a converged pass on to the potential's rescatter and the
+        displacement's gradient (``_volume_displacement``'s work, in the sweep's time);
+        then the swept distances written. Returns what ``_volume_displacement`` finishes
+        from."""
         vs = self._volume_solver
         x = np.zeros(q_sys.n) if x0 is None else np.array(x0, dtype=np.float64)
         precon = np.empty(q_sys.n)
         it = np.zeros(1, np.int64)
+        done = np.zeros(1, np.uint8)
         overlap.sweep_beside_pcg(*pending.arrays, q_sys.nbr, q_sys.diag, -q_sys.d_hat, x,
                                  vs.tol, vs.max_iters, precon, q_sys.label, q_sys.singular,
-                                 q_sys.counts, q_sys.has_singular, vs.tau, vs.sigma, it)
+                                 q_sys.counts, q_sys.has_singular, vs.tau, vs.sigma, it,
+                                 q_sys.d_hat, self.fast, self.params.volume_warm_start,
+                                 self._q_prev, self._q_cells, q_sys.cells, *self._disp,
+                                 q_sys.index, q_sys.lo, q_sys.dx, q_sys.flags, self.open_mask,
+                                 q_sys.ghost_phi, q_sys.theta_min, done)
         pending.finish(swept=True)
-        return q_sys, x, precon, int(it[0])
+        return q_sys, x, precon, int(it[0]), bool(done[0])
 
     def _extrapolate_after_projection(self, disp, plus_dt=None):
         """The projected velocity, and the displacement ``disp`` where the step has one,
