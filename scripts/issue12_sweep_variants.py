@@ -10,6 +10,7 @@ sweep as built, and whether its output is the same.
     .venv/bin/python scripts/issue12_sweep_variants.py [--rounds 12] [--repeats 5]
 
 The variants (2026-12-24, issue 12's README section has the figures):
+- ``3-d indexing``: the sweep as it was before it read flat views (34cdc5c);
 - ``carried``: the value and dirty flag of the previous cell along k carried in
   registers (no store-to-load forwarding on the chain);
 - ``two_rows``: two rows j and j + 1 interleaved, the second a cell behind (their
@@ -68,6 +69,36 @@ _update = _make_update(_solve_eikonal)
 @njit(inline="always")
 def _directions(d):
     return (1 if d & 4 == 0 else -1), (1 if d & 2 == 0 else -1), (1 if d & 1 == 0 else -1)
+
+
+@njit
+def indexed(dist, state, dirty, rlo, rhi, band):
+    """levelset._sweep_rows before 34cdc5c (3-d indexing, signed: numba's wraparound
+    checks on every index), one chunk and one block (sweep_serial)."""
+    bx, by, bz = state.shape
+    for d in range(8):
+        si, sj, sk = _directions(d)
+        i0, i1 = (0, bx) if si > 0 else (bx - 1, -1)
+        j0, j1 = (0, by) if sj > 0 else (by - 1, -1)
+        for i in range(i0, i1, si):
+            for j in range(j0, j1, sj):
+                k0, k1 = rlo[i, j], rhi[i, j]
+                if k0 >= k1:
+                    continue
+                kf, kl = (k0, k1) if sk > 0 else (k1 - 1, k0 - 1)
+                for k in range(kf, kl, sk):
+                    if dirty[i + 1, j + 1, k + 1] == 0 or state[i, j, k] != 0:
+                        continue
+                    dirty[i + 1, j + 1, k + 1] = 0
+                    a = min(dist[i, j + 1, k + 1], dist[i + 2, j + 1, k + 1])
+                    b = min(dist[i + 1, j, k + 1], dist[i + 1, j + 2, k + 1])
+                    c = min(dist[i + 1, j + 1, k], dist[i + 1, j + 1, k + 2])
+                    if a >= band and b >= band and c >= band:
+                        continue
+                    e = _solve_eikonal(a, b, c)
+                    if e < dist[i + 1, j + 1, k + 1]:
+                        dist[i + 1, j + 1, k + 1] = min(e, band)
+                        levelset._mark_neighbours(dirty, i, j, k)
 
 
 @njit
@@ -186,6 +217,7 @@ def main():
         return call
 
     runs = {"as built (sweep_serial)": sweep_with(levelset.sweep_serial),
+            "3-d indexing (before 34cdc5c)": sweep_with(indexed),
             "carried": sweep_with(carried),
             "two_rows": sweep_with(two_rows), "pipelined, 2 threads": sweep_with(pipelined),
             "the other task (factor + PCG pass)": timed(other_task)}
