@@ -10,7 +10,9 @@ sweep as built, and whether its output is the same.
     .venv/bin/python scripts/issue12_sweep_variants.py [--rounds 12] [--repeats 5]
 
 The variants (2026-12-24, issue 12's README section has the figures):
-- ``3-d indexing``: the sweep as it was before it read flat views (34cdc5c);
+- ``3-d indexing``: the sweep as it was before it read flat views (34cdc5c) and took
+  its i and j neighbours' part of each update before its k neighbour (the commit after);
+  the two below also update by ``levelset._solve_eikonal`` (the sorted form);
 - ``carried``: the value and dirty flag of the previous cell along k carried in
   registers (no store-to-load forwarding on the chain);
 - ``two_rows``: two rows j and j + 1 interleaved, the second a cell behind (their
@@ -74,7 +76,7 @@ def _directions(d):
 @njit
 def indexed(dist, state, dirty, rlo, rhi, band):
     """levelset._sweep_rows before 34cdc5c (3-d indexing, signed: numba's wraparound
-    checks on every index), one chunk and one block (sweep_serial)."""
+    checks on every index; the sorted update), one chunk and one block (sweep_serial)."""
     bx, by, bz = state.shape
     for d in range(8):
         si, sj, sk = _directions(d)
@@ -217,7 +219,7 @@ def main():
         return call
 
     runs = {"as built (sweep_serial)": sweep_with(levelset.sweep_serial),
-            "3-d indexing (before 34cdc5c)": sweep_with(indexed),
+            "3-d indexing, sorted update (before)": sweep_with(indexed),
             "carried": sweep_with(carried),
             "two_rows": sweep_with(two_rows), "pipelined, 2 threads": sweep_with(pipelined),
             "the other task (factor + PCG pass)": timed(other_task)}

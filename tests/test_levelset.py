@@ -102,3 +102,38 @@ def test_city_block_and_sweep_counts_are_scipys_and_numpys():
         state = rng.integers(0, 3, shape).astype(np.uint8)
         np.testing.assert_array_equal(_to_sweep_per_k(state),
                                       np.count_nonzero(state == 0, axis=(0, 1)))
+
+
+def test_eikonal_update_given_two_neighbours_is_the_sorted_one_to_the_bit():
+    """The sweep's update (``_solve_eikonal_after``: the i and j neighbours sorted and
+    their two-sided root taken before the k neighbour) gives ``_solve_eikonal``'s number,
+    bit for bit, for every order of three neighbours: random ones, ties, band values and
+    spreads that reach each of the one-, two- and three-sided cases."""
+    from numba import njit
+
+    from neuroflip.sim.levelset import _solve_eikonal, _solve_eikonal_after, _two_sided
+
+    @njit
+    def both(x):
+        out = np.empty((x.shape[0], 2))
+        for r in range(x.shape[0]):
+            a, b, c = x[r, 0], x[r, 1], x[r, 2]
+            lo, hi = min(a, b), max(a, b)
+            out[r, 0] = _solve_eikonal(a, b, c)
+            out[r, 1] = _solve_eikonal_after(lo, hi, _two_sided(lo, hi), c)
+        return out
+
+    rng = np.random.default_rng(7)
+    base = np.concatenate([rng.random((4000, 3)) * 5.0,
+                           rng.random((2000, 3)) * 0.3 + rng.random((2000, 1)) * 4.0,
+                           rng.integers(0, 4, (2000, 3)) * 0.5,  # ties
+                           np.array([[5.0, 5.0, 0.2], [0.0, 0.0, 0.0], [5.0, 5.0, 5.0]])])
+    x = np.concatenate([base[:, p] for p in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0),
+                                             (2, 0, 1), (2, 1, 0))])
+    out = both(x)
+    np.testing.assert_array_equal(out[:, 0].view(np.int64), out[:, 1].view(np.int64))
+    # (each case is reached: one-sided, two-sided and three-sided roots)
+    s, u = np.sort(x, axis=1), out[:, 0]
+    assert (u <= s[:, 1]).any()  # one-sided: s0 + 1
+    assert ((u > s[:, 1]) & (u <= s[:, 2])).any()  # two-sided
+    assert (u > s[:, 2]).any()  # three-sided

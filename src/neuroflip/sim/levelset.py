@@ -43,6 +43,48 @@ def _solve_eikonal(a, b, c):
     return u
 
 
+@njit(inline="always", cache=True)
+def _two_sided(s0, s1):
+    """``_solve_eikonal``'s two-neighbour root for sorted s0 <= s1 (its arithmetic)."""
+    return 0.5 * (s0 + s1 + np.sqrt(max(2.0 - (s0 - s1) ** 2, 0.0)))
+
+
+@njit(inline="always", cache=True)
+def _three_sided(s0, s1, s2):
+    """``_solve_eikonal``'s three-neighbour root for sorted s0 <= s1 <= s2."""
+    t = s0 + s1 + s2
+    q = t * t - 3.0 * (s0 * s0 + s1 * s1 + s2 * s2 - 1.0)
+    return (t + np.sqrt(max(q, 0.0))) / 3.0
+
+
+@njit(inline="always", cache=True)
+def _solve_eikonal_after(lo, hi, u_lohi, c):
+    """``_solve_eikonal(a, b, c)``, bit for bit, given lo = min(a, b), hi = max(a, b)
+    and u_lohi = ``_two_sided(lo, hi)``: the neighbours across i and j, which a sweep
+    knows before c, its neighbour along k (the cell it has just updated). Where c is the
+    largest, the two-sided case is then a comparison with c, and less of each update
+    waits on the one before it: the inside sweep at R = 80 takes 0.84x as long."""
+    if c >= hi:  # (lo, hi, c)
+        u = lo + 1.0
+        if u > hi:
+            u = u_lohi
+            if u > c:
+                u = _three_sided(lo, hi, c)
+    elif c >= lo:  # (lo, c, hi)
+        u = lo + 1.0
+        if u > c:
+            u = _two_sided(lo, c)
+            if u > hi:
+                u = _three_sided(lo, c, hi)
+    else:  # (c, lo, hi)
+        u = c + 1.0
+        if u > lo:
+            u = _two_sided(c, lo)
+            if u > hi:
+                u = _three_sided(c, lo, hi)
+    return u
+
+
 @njit(cache=True)
 def fast_sweep(dist, frozen, lo, hi, band):
     """Fast sweeping of |phi| (cells) over the box; frozen cells are the boundary data."""
@@ -403,8 +445,8 @@ def _mark_neighbours(dirty, i, j, k):
 def _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, ka, kb, sk, big):
     """One sweep's updates over the planes [ia, ib) (step si), every row j (step sj), and
     the k-range [ka, kb) of each row (in the sweep's k direction); through flat views at
-    unsigned offsets (no wraparound checks: 0.90x the time of the 3-d indexing at R = 80,
-    the same updates)."""
+    unsigned offsets (no wraparound checks: 0.95-0.97x the time of the 3-d indexing at
+    R = 80, the same updates), each update by ``_solve_eikonal_after``."""
     by, bz = state.shape[1], state.shape[2]
     dy, dz = dist.shape[1], dist.shape[2]
     df, tf, sf = dist.reshape(-1), dirty.reshape(-1), state.reshape(-1)
@@ -429,7 +471,8 @@ def _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, ka, kb, sk, big):
                 c = min(df[p - one], df[p + one])
                 if a >= big and b >= big and c >= big:
                     continue
-                d = _solve_eikonal(a, b, c)
+                lo, hi = min(a, b), max(a, b)
+                d = _solve_eikonal_after(lo, hi, _two_sided(lo, hi), c)
                 if d < df[p]:
                     df[p] = min(d, big)
                     # only a changed value can change a neighbour's next update
