@@ -37,35 +37,28 @@ from neuroflip.sim import levelset, solvers
 from neuroflip.sim.levelset import _solve_eikonal
 
 
-def _make_update(eikonal):
-    """``levelset._sweep_rows``'s update of one cell with the given eikonal update,
-    through flat views at unsigned offsets."""
+@njit(inline="always")
+def _update(df, tf, sf, p, sp, sdi, sdj, band):
+    """``levelset._sweep_rows``'s update of one cell by the sorted ``_solve_eikonal`` (as
+    before 21c62b6), through flat views at unsigned offsets."""
     one = np.uint64(1)
-
-    @njit(inline="always")
-    def update(df, tf, sf, p, sp, sdi, sdj, band):
-        if tf[p] == 0 or sf[sp] != 0:
-            return
-        tf[p] = 0
-        a = min(df[p - sdi], df[p + sdi])
-        b = min(df[p - sdj], df[p + sdj])
-        c = min(df[p - one], df[p + one])
-        if a >= band and b >= band and c >= band:
-            return
-        d = eikonal(a, b, c)
-        if d < df[p]:
-            df[p] = min(d, band)
-            tf[p - sdi] = 1
-            tf[p + sdi] = 1
-            tf[p - sdj] = 1
-            tf[p + sdj] = 1
-            tf[p - one] = 1
-            tf[p + one] = 1
-
-    return update
-
-
-_update = _make_update(_solve_eikonal)
+    if tf[p] == 0 or sf[sp] != 0:
+        return
+    tf[p] = 0
+    a = min(df[p - sdi], df[p + sdi])
+    b = min(df[p - sdj], df[p + sdj])
+    c = min(df[p - one], df[p + one])
+    if a >= band and b >= band and c >= band:
+        return
+    d = _solve_eikonal(a, b, c)
+    if d < df[p]:
+        df[p] = min(d, band)
+        tf[p - sdi] = 1
+        tf[p + sdi] = 1
+        tf[p - sdj] = 1
+        tf[p + sdj] = 1
+        tf[p - one] = 1
+        tf[p + one] = 1
 
 
 @njit(inline="always")

@@ -49,11 +49,11 @@ def sweep_beside_pcg(dist, state, dirty, rlo, rhi, band, nbr, diag, b, x, tol, m
     x rescattered into q_prev (zero but at old_cells before); its displacement gradient
     assigned to (du, dv, dw) at the FLUID cells' faces (``poisson.
     apply_displacement_gradient``, assign=True); done[0] = 1. That reads phi at the seeds
-    only, which the sweep leaves as they are, and takes task 0's slack: the sweep is the
-    longer task (1.6 against 1.0 ms at R = 80). Neither task calls a parallel kernel:
-    numba's omp layer enables nesting, so each would start a team of two more threads
-    (four spinning on two cores: 2-28 ms a call, where the work is 1.2; a process whose
-    torch had run a parallel op first did not show it)."""
+    only, which the sweep leaves as they are, and fills task 0's slack: at R = 80 the sweep
+    takes 1.48 ms, the factor and pass 1.07, this finish about 0.3. Neither task calls a
+    parallel kernel: numba's omp layer enables nesting, so each would start a team of two
+    more threads (four spinning on two cores: 2-28 ms a call, where the work is 1.2; a
+    process whose torch had run a parallel op first did not show it)."""
     for t in prange(2):
         if t == 1:
             sweep_serial(dist, state, dirty, rlo, rhi, band)
