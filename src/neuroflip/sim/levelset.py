@@ -362,20 +362,23 @@ def _seed_box(ind, band, keep_outside, dist, state, far):
 @njit(inline="always", cache=True)
 def _relax_row(a, b, one):
     """a[k] = min(a[k], b[k] + 1) over two rows of one length (int32 throughout: a vector
-    loop, which the int64 sums of mixed widths were not)."""
+    loop, which the int64 sums of mixed widths were not). Every entry is stored, the
+    smaller one: a store only where b[k] + 1 is smaller was a branch a value, which LLVM
+    did not make a vector loop (0.07 against 0.025 ms for one pass over 54k cells)."""
     for k in range(a.shape[0]):
-        x = b[k] + one
-        if x < a[k]:
-            a[k] = x
+        a[k] = min(a[k], b[k] + one)
 
 
 @njit(parallel=True, cache=True)
 def _city_block(far):
     """City-block distance transform in place (separable: one forward and one backward
-    pass along each axis). The passes along i and j run row against row (each k of a row
-    is its own scan: the same minima in any order of the k's), as vector loops over
-    contiguous rows; the scans along k hold their last value in a register (no
-    store-to-load chain). int32 sums (far is int32)."""
+    pass along each axis; the same minima in any order). The passes along i and j run row
+    against row, as vector loops over contiguous rows (``_relax_row``); the scans along k
+    run a plane's rows side by side, k outer (each step's update waits on the one before
+    it only within its row, so the rows' updates overlap: a row's own scan waited on
+    each update: 0.14-0.21 -> 0.08 ms with the rows' vector passes for a box of 80 x 17
+    x 40, 0.35-0.51 -> 0.18 for 80 x 40 x 40, this AVX2 EPYC, 2026-12-24). int32 sums
+    (far is int32); flat offsets unsigned in the k scans (no wraparound checks)."""
     bx, by, bz = far.shape
     f = far.reshape(-1)
     s0, s1 = by * bz, bz
@@ -387,6 +390,7 @@ def _city_block(far):
         for i in range(bx - 2, -1, -1):
             q = i * s0 + j * s1
             _relax_row(f[q:q + bz], f[q + s0:q + s0 + bz], one)
+    us1, u1 = np.uint64(s1), np.uint64(1)
     for i in prange(bx):
         for j in range(1, by):  # (along j: row j from row j - 1)
             q = i * s0 + j * s1
@@ -394,38 +398,49 @@ def _city_block(far):
         for j in range(by - 2, -1, -1):
             q = i * s0 + j * s1
             _relax_row(f[q:q + bz], f[q + s1:q + s1 + bz], one)
-        for j in range(by):  # (along k: a scan within the row)
-            r = f[i * s0 + j * s1:i * s0 + j * s1 + bz]
-            run = r[0]
-            for k in range(1, bz):
-                x = run + one
-                run = r[k] if r[k] < x else x
-                r[k] = run
-            run = r[bz - 1]
-            for k in range(bz - 2, -1, -1):
-                x = run + one
-                run = r[k] if r[k] < x else x
-                r[k] = run
+        base = np.uint64(i * s0)
+        for k in range(np.uint64(1), np.uint64(bz)):  # (along k: the plane's rows at k)
+            q = base + k
+            for _ in range(by):
+                f[q] = min(f[q], f[q - u1] + one)
+                q += us1
+        for k in range(bz - 2, -1, -1):
+            q = base + np.uint64(k)
+            for _ in range(by):
+                f[q] = min(f[q], f[q + u1] + one)
+                q += us1
 
 
 @njit(parallel=True, cache=True)
-def _row_ranges(state, far, reach, rlo, rhi, ind, inside_only):
+def _row_ranges(state, far, reach, rlo, rhi, ind, inside_only, dirty):
     """Per (i, j) row, the k-range [rlo, rhi) of cells to sweep (state 0 and within
     ``reach`` city-block steps of a seed, and with ``inside_only`` inside the liquid:
-    ind <= 0); the other cells of state 0 get state 2."""
+    ind <= 0); the other cells of state 0 get state 2. Each cell to sweep is flagged in
+    the padded ``dirty`` (zero before) where a seed lies beside it: the cells the first
+    update can change, those one city-block step from a seed (far == 1: seeds alone are
+    at 0). Until 2026-12-24 a pass of its own flagged every seed's six neighbours
+    (``_mark_neighbours``), cells no sweep visits and the padding among them, whose flags
+    no sweep reads. Through flat views at unsigned offsets."""
     bx, by, bz = state.shape
+    dy, dz = dirty.shape[1], dirty.shape[2]
+    sf, ff, tf, df = state.reshape(-1), far.reshape(-1), ind.reshape(-1), dirty.reshape(-1)
     for i in prange(bx):
         for j in range(by):
+            at = np.uint64((i * by + j) * bz)
+            pad = np.uint64(((i + 1) * dy + j + 1) * dz + 1)
             a = bz
             b = 0
             for k in range(bz):
-                if state[i, j, k] == 0:
-                    if far[i, j, k] < reach and not (inside_only and ind[i, j, k] > 0.0):
+                q = at + np.uint64(k)
+                if sf[q] == 0:
+                    if ff[q] < reach and not (inside_only and tf[q] > 0.0):
                         if k < a:
                             a = k
                         b = k + 1
+                        if ff[q] == 1:
+                            df[pad + np.uint64(k)] = 1
                     else:
-                        state[i, j, k] = 2
+                        sf[q] = 2
             rlo[i, j] = a
             rhi[i, j] = b
 
@@ -482,17 +497,6 @@ def _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, ka, kb, sk, big):
                     tf[p + sdj] = 1
                     tf[p - one] = 1
                     tf[p + one] = 1
-
-
-@njit(parallel=True, cache=True)
-def _mark_seed_neighbours(state, dirty):
-    """Cells beside a seed are the ones the first update can change."""
-    bx, by, bz = state.shape
-    for i in prange(bx):
-        for j in range(by):
-            for k in range(bz):
-                if state[i, j, k] == 1:
-                    _mark_neighbours(dirty, i, j, k)
 
 
 @njit(inline="always", cache=True)
@@ -640,11 +644,10 @@ def signed_distance_box(ind, lo, band, keep_outside, phi, threads=None, sweep=Tr
     _city_block(far)
     rlo = np.empty(shape[:2], np.int32)
     rhi = np.empty(shape[:2], np.int32)
+    dirty = np.zeros(dist.shape, np.uint8)
     # m / sqrt(3) >= band  <=>  m >= band sqrt(3): sweep cells with m < reach
     _row_ranges(state, far, int(np.ceil(float(band) * np.sqrt(3.0))), rlo, rhi, ind,
-                sweep == "inside")
-    dirty = np.zeros(dist.shape, np.uint8)
-    _mark_seed_neighbours(state, dirty)
+                sweep == "inside", dirty)
     pending = PendingSweep(dist, state, dirty, rlo, rhi, band, T, lo, ind, phi)
     if defer:
         _write_signed(phi, pending.lo, ind, dist)  # (the seeds, and +-band beyond them)
