@@ -1162,3 +1162,29 @@ def test_body_force_adds_to_the_box_faces_alone(axis):
     boundary.add_body_force(vel, axis, lo, hi, -0.0123)
     want[boundary.box_slices(lo, hi, axis)] += -0.0123
     np.testing.assert_array_equal(vel, want)
+
+
+def test_the_fluid_face_mask_is_either_side_fluid():
+    """``boundary.fluid_face_mask`` (a branch-free loop a row, the grid's end faces along k
+    on their own) marks a face of the box exactly where a cell beside it is FLUID, and
+    leaves every face outside the box as it was."""
+    from neuroflip.sim.grid import FLUID
+
+    rng = np.random.default_rng(23)
+    for shape in ((7, 5, 6), (1, 1, 1), (3, 1, 4), (9, 8, 2), (4, 6, 1)):
+        flags = rng.integers(0, 3, shape).astype(np.uint8)
+        fluid = np.pad(flags == FLUID, 1)  # (no cell beyond the grid)
+        for axis in range(3):
+            lo = np.array([rng.integers(0, n) for n in shape], np.int64)
+            hi = np.array([rng.integers(a + 1, n + 1) for a, n in zip(lo, shape)], np.int64)
+            step = np.eye(3, dtype=np.int64)[axis]
+            face_hi = hi + step  # (the box's faces along the axis: one more)
+            valid = np.full(np.array(shape) + step, 7, np.uint8)
+            boundary.fluid_face_mask(valid, axis, flags, lo, hi)
+            want = np.full_like(valid, 7)
+            for f in np.ndindex(*(face_hi - lo)):
+                f = np.array(f) + lo
+                if np.all(f < valid.shape):
+                    below, above = tuple(f - step + 1), tuple(f + 1)
+                    want[tuple(f)] = fluid[below] or fluid[above]
+            np.testing.assert_array_equal(valid, want, err_msg=f"{shape} axis {axis}")
