@@ -515,39 +515,56 @@ def _splat_rows(cnt, bshape, rlo, rhi):
             rhi[a, b] = hi + 2 if hi >= 0 else 0  # (the buffers' own ends clip it)
 
 
-@njit(parallel=True, cache=True)
+# The reductions below write each row in three loops: zeros before and after the reached
+# range [k0, k1), and the reached entries without a branch an entry (the weighted mean
+# selected where the weight is above 1e-9, else 0; numpy's error model: no zero-divisor
+# check, whose result the selection drops). Through flat views at unsigned offsets. The
+# same values as the loop with a branch an entry over 3-d indices (before 2026-12-24), which
+# LLVM made no vector loop of: at R = 80, 0.034-0.035 against 0.039 ms a face grid, and
+# 0.024-0.030 against 0.068 for the cells (this AVX2 EPYC, in one process).
+@njit(parallel=True, cache=True, error_model="numpy")
 def _reduce_interleaved(buf, out, valid, lo, rlo, rhi):
     """Face velocities (weighted means) and masks from an interleaved box buffer; where
     ``_splat_rows`` says no particle reached, the zeros without reading the buffer.
     ``valid`` None: the reached faces' velocities alone (no mask, nothing written where
     no particle reached), for a caller that reads neither before it rewrites them."""
     bx, by, bz = buf.shape[0], buf.shape[1], buf.shape[2]
+    ny, nz = out.shape[1], out.shape[2]
+    of, bf = out.reshape(-1), buf.reshape(-1)
+    two, one = np.uint64(2), np.uint64(1)
+    if valid is None:  # (numba prunes the branch the argument's type rules out)
+        for i in prange(bx):
+            for j in range(by):
+                k0 = np.uint64(min(rlo[i, j], bz))
+                k1 = np.uint64(max(min(rhi[i, j], bz), k0))
+                orow = np.uint64(((lo[0] + i) * ny + lo[1] + j) * nz + lo[2])
+                brow = np.uint64((i * by + j) * bz) * two
+                for k in range(k0, k1):
+                    ww = bf[brow + two * k]
+                    of[orow + k] = bf[brow + two * k + one] / ww if ww > 1e-9 else 0.0
+                    bf[brow + two * k] = 0.0
+                    bf[brow + two * k + one] = 0.0
+        return
+    vf = valid.reshape(-1)
     for i in prange(bx):
         for j in range(by):
-            k0 = min(rlo[i, j], bz)
-            k1 = max(min(rhi[i, j], bz), k0)
-            if valid is None:  # (numba prunes the branch the argument's type rules out)
-                for k in range(k0, k1):
-                    ww = buf[i, j, k, 0]
-                    out[lo[0] + i, lo[1] + j, lo[2] + k] = buf[i, j, k, 1] / ww \
-                        if ww > 1e-9 else 0.0
-                    buf[i, j, k, 0] = 0.0
-                    buf[i, j, k, 1] = 0.0
-                continue
-            for k in range(bz):
-                if k < k0 or k >= k1:  # (the buffer is zero here: ww = 0 below)
-                    out[lo[0] + i, lo[1] + j, lo[2] + k] = 0.0
-                    valid[lo[0] + i, lo[1] + j, lo[2] + k] = 0
-                    continue
-                ww = buf[i, j, k, 0]
-                if ww > 1e-9:
-                    out[lo[0] + i, lo[1] + j, lo[2] + k] = buf[i, j, k, 1] / ww
-                    valid[lo[0] + i, lo[1] + j, lo[2] + k] = 1
-                else:
-                    out[lo[0] + i, lo[1] + j, lo[2] + k] = 0.0
-                    valid[lo[0] + i, lo[1] + j, lo[2] + k] = 0
-                buf[i, j, k, 0] = 0.0  # zeroed for the next step's splat
-                buf[i, j, k, 1] = 0.0
+            k0 = np.uint64(min(rlo[i, j], bz))
+            k1 = np.uint64(max(min(rhi[i, j], bz), k0))
+            orow = np.uint64(((lo[0] + i) * ny + lo[1] + j) * nz + lo[2])
+            brow = np.uint64((i * by + j) * bz) * two
+            for k in range(np.uint64(0), k0):  # (the buffer is zero here: ww = 0)
+                of[orow + k] = 0.0
+                vf[orow + k] = 0
+            for k in range(k0, k1):
+                ww = bf[brow + two * k]
+                has = ww > 1e-9
+                of[orow + k] = bf[brow + two * k + one] / ww if has else 0.0
+                vf[orow + k] = has
+                bf[brow + two * k] = 0.0
+                bf[brow + two * k + one] = 0.0
+            for k in range(k1, np.uint64(bz)):
+                of[orow + k] = 0.0
+                vf[orow + k] = 0
 
 
 @njit(parallel=True, cache=True)
@@ -556,19 +573,25 @@ def _copy_cells(dens, cnt, out_dens, out_cnt, lo, rlo, rhi):
     (zeroing them); where ``_splat_rows`` says no particle reached, zeros without reading
     the buffers."""
     bx, by, bz = dens.shape
+    ny, nz = out_dens.shape[1], out_dens.shape[2]
+    df, cf, odf, ocf = dens.reshape(-1), cnt.reshape(-1), out_dens.reshape(-1), out_cnt.reshape(-1)
     for i in prange(bx):
         for j in range(by):
-            k0 = min(rlo[i, j], bz)
-            k1 = max(min(rhi[i, j], bz), k0)
-            for k in range(bz):
-                if k < k0 or k >= k1:  # (no particle in this cell or beside it)
-                    out_dens[lo[0] + i, lo[1] + j, lo[2] + k] = 0.0
-                    out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = 0
-                    continue
-                out_dens[lo[0] + i, lo[1] + j, lo[2] + k] = dens[i, j, k]
-                out_cnt[lo[0] + i, lo[1] + j, lo[2] + k] = cnt[i, j, k]
-                dens[i, j, k] = 0.0
-                cnt[i, j, k] = 0
+            k0 = np.uint64(min(rlo[i, j], bz))
+            k1 = np.uint64(max(min(rhi[i, j], bz), k0))
+            orow = np.uint64(((lo[0] + i) * ny + lo[1] + j) * nz + lo[2])
+            brow = np.uint64((i * by + j) * bz)
+            for k in range(np.uint64(0), k0):  # (no particle in this cell or beside it)
+                odf[orow + k] = 0.0
+                ocf[orow + k] = 0
+            for k in range(k0, k1):
+                odf[orow + k] = df[brow + k]
+                ocf[orow + k] = cf[brow + k]
+                df[brow + k] = 0.0
+                cf[brow + k] = 0
+            for k in range(k1, np.uint64(bz)):
+                odf[orow + k] = 0.0
+                ocf[orow + k] = 0
 
 
 _NO_ORDER = np.zeros(0, np.int32)  # (p2g_sorted: the order the splat does not read)
