@@ -20,6 +20,9 @@ task: sim
 resolutions: [32, 64, 80]
 warmup_frames: 30    # let the dam collapse first (and compile everything)
 frames: 20           # frames measured per resolution
+rounds: 3            # task=sim: those frames run this many times from a fresh start, each frame
+                     # counting its fastest round (its least step time, with that round's
+                     # stages), as nn_speed.step_rounds; 1: one run (before 2026-12-24)
 peer_systems: 3      # Poisson systems exported from the measured frames for scipy / pyamg
 peer_repeats: 3      # timings are the median of this many solves
 thread_counts: [1, 2]

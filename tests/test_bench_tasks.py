@@ -32,8 +32,11 @@ def bench(tmp_path, *args, targets=True):
 
 def test_sim_task_times_every_stage_and_the_peers(tmp_path):
     out, text = bench(tmp_path, "task=sim", "resolutions=[16]", "warmup_frames=2", "frames=2",
-                      "peer_systems=1", "peer_repeats=1")
+                      "peer_systems=1", "peer_repeats=1", "rounds=2")
     e = json.load(open(out / "bench_sim.json"))["resolutions"]["16"]
+    # each frame its fastest of the rounds; the first round's ratio printed beside it
+    assert e["rounds"] == 2 and e["non_pressure_over_solve_one_round"] > 0
+    assert "each frame its fastest of 2 rounds" in text
     # the fast kernels (the default) move the particles in one fused G2P + advection stage
     assert {"p2g", "g2p_advect", "level_set", "solve", "project"} <= set(e["stage_ms"])
     assert e["non_pressure_over_solve"] > 0 and set(e["threads"]) == {"1", "2"}
@@ -196,3 +199,8 @@ def test_interleaved_runs_measure_the_frames_of_separate_runs():
         for k in ("particles", "fluid_cells", "pcg_iters_per_frame", "substeps_per_frame"):
             assert got[k] == alone[k]
     assert runs[0]["pcg_iters_per_frame"] != runs[1]["pcg_iters_per_frame"]
+    # rounds: the same frames, each counting its fastest round (no slower than the first's)
+    best, _ = measure_run(a, 16, 1, 2, 3, rounds=2)
+    first, _ = measure_run(a, 16, 1, 2, 3)
+    assert best["substeps"] == first["substeps"] and best["particles"] == first["particles"]
+    assert best["step_ms_mean"] <= best["one_round"]["step_ms_mean"]

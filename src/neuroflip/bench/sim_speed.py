@@ -24,12 +24,14 @@ def bench_sim(cfg: DictConfig, run_dir: Path) -> dict:
     threads_max = max(cfg.thread_counts)
     for R in cfg.resolutions:
         t0 = time.perf_counter()
+        rounds = int(cfg.get("rounds", 1))
         main, systems = measure_run(cfg, R, threads_max, cfg.warmup_frames, cfg.frames,
-                                    keep_systems=cfg.peer_systems)
+                                    keep_systems=cfg.peer_systems, rounds=rounds)
         by_threads = {threads_max: main}
         for t in cfg.thread_counts:
             if t != threads_max:
-                by_threads[t], _ = measure_run(cfg, R, t, cfg.warmup_frames, cfg.frames)
+                by_threads[t], _ = measure_run(cfg, R, t, cfg.warmup_frames, cfg.frames,
+                                               rounds=rounds)
         if cfg.get("compare_kernels") and main["kernels"] != "reference":
             c = with_sim(cfg, {"kernels": "reference"})
             ref, _ = measure_run(c, R, threads_max, cfg.warmup_frames, cfg.frames)
@@ -45,6 +47,10 @@ def bench_sim(cfg: DictConfig, run_dir: Path) -> dict:
         entry["non_pressure_over_solve"] = (main["non_pressure_ms_mean"]
                                             / main["solve_ms_mean"])
         entry["non_pressure_over_solve_median"] = main["non_pressure_ms"] / main["solve_ms"]
+        if "one_round" in main:  # (rounds > 1: the first round's ratio, printed beside it)
+            one = main["one_round"]
+            entry["non_pressure_over_solve_one_round"] = (one["non_pressure_ms_mean"]
+                                                          / one["solve_ms_mean"])
         entry["substeps"] = main["substeps"]
         entry["threads"] = {str(t): {"particle_stages_ms": v["particle_stages_ms"],
                                      "step_ms": v["step_ms"], "stage_ms": v["stage_ms"]}
@@ -87,6 +93,10 @@ def print_entry(R, e, tmax, t1):
           f"ratio {e['non_pressure_over_solve']:.2f} (of the medians "
           f"{e['non_pressure_over_solve_median']:.2f}; {min(e['substeps'])}-"
           f"{max(e['substeps'])} substeps a frame)")
+    if "rounds" in e:
+        print(f"   each frame its fastest of {e['rounds']} rounds (its least step time, with "
+              f"that round's stages); the first round alone: ratio "
+              f"{e['non_pressure_over_solve_one_round']:.2f}")
     if "reference_non_pressure_ms" in e:
         print(f"   the reference kernels (sim.kernels=reference), same run: non-pressure "
               f"{e['reference_non_pressure_ms']:.2f} ms  ->  fast path "

@@ -92,15 +92,43 @@ def _warmed(cfg, resolution, warmup, frames):
     return sim
 
 
-def measure_run(cfg, resolution, threads, warmup, frames, keep_systems=0):
+def measure_run(cfg, resolution, threads, warmup, frames, keep_systems=0, rounds=1):
     """Run the config's scene at ``resolution`` with ``threads`` numba threads: per-frame
     stage ms over the ``frames`` after ``warmup`` (medians), and up to ``keep_systems``
-    Poisson systems of the measured frames (detached copies)."""
+    Poisson systems of the measured frames (detached copies, of the first round).
+
+    ``rounds`` > 1: the frames run that many times, each from a fresh start (the runs are
+    deterministic: the same frames), and each frame counts its fastest round (its least
+    step time), with that round's stages, as ``nn_speed``'s whole-step bench counts them:
+    a frame that a burst of this VM's noise slowed counts as fast as it runs. Within a
+    frame the stages come from one execution, so a ratio of stages is one frame's. The
+    first round's totals are kept as ``one_round`` (step, non-pressure and solve ms a
+    frame: the means)."""
     numba.set_num_threads(threads)
-    log = _FrameLog(_warmed(cfg, resolution, warmup, frames), frames, keep_systems)
-    for _ in range(frames):
-        log.frame()
-    return log.summary(), log.systems
+    logs = []
+    for r in range(max(1, int(rounds))):
+        log = _FrameLog(_warmed(cfg, resolution, warmup, frames), frames,
+                        keep_systems if r == 0 else 0)
+        for _ in range(frames):
+            log.frame()
+        logs.append(log)
+        if r:
+            log.sim = None  # (the rows are all a later round gives)
+    first = logs[0]
+    if len(logs) == 1:
+        return first.summary(), first.systems
+    best = _FrameLog(first.sim, frames)
+    for f in range(frames):
+        r = min(range(len(logs)), key=lambda r: logs[r].rows[f]["step_ms"])
+        best.rows.append(logs[r].rows[f])
+        best.per_frame.append(logs[r].per_frame[f])
+        best.box.append(logs[r].box[f])
+    out = best.summary()
+    one = first.summary()
+    out["rounds"] = len(logs)
+    out["one_round"] = {k: one[k] for k in ("step_ms_mean", "non_pressure_ms_mean",
+                                            "solve_ms_mean", "particle_stages_ms")}
+    return out, first.systems
 
 
 def measure_runs_interleaved(cfgs, resolution, threads, warmup, frames):
