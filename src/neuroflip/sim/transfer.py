@@ -515,6 +515,17 @@ def _splat_rows(cnt, bshape, rlo, rhi):
             rhi[a, b] = hi + 2 if hi >= 0 else 0  # (the buffers' own ends clip it)
 
 
+@njit(inline="always", cache=True)
+def _reduced_row(rlo, rhi, i, j, by, bz, lo, ny, nz):
+    """Box row (i, j) of a reduction: the reached k-range [k0, k1) (``_splat_rows``'),
+    the flat offset of its k = 0 in the grid (ny, nz its last two sizes) and in a box
+    buffer of by x bz rows, unsigned."""
+    k0 = np.uint64(min(rlo[i, j], bz))
+    k1 = np.uint64(max(min(rhi[i, j], bz), k0))
+    return (k0, k1, np.uint64(((lo[0] + i) * ny + lo[1] + j) * nz + lo[2]),
+            np.uint64((i * by + j) * bz))
+
+
 # The reductions below write each row in three loops: zeros before and after the reached
 # range [k0, k1), and the reached entries without a branch an entry (the weighted mean
 # selected where the weight is above 1e-9, else 0; numpy's error model: no zero-divisor
@@ -535,10 +546,8 @@ def _reduce_interleaved(buf, out, valid, lo, rlo, rhi):
     if valid is None:  # (numba prunes the branch the argument's type rules out)
         for i in prange(bx):
             for j in range(by):
-                k0 = np.uint64(min(rlo[i, j], bz))
-                k1 = np.uint64(max(min(rhi[i, j], bz), k0))
-                orow = np.uint64(((lo[0] + i) * ny + lo[1] + j) * nz + lo[2])
-                brow = np.uint64((i * by + j) * bz) * two
+                k0, k1, orow, brow = _reduced_row(rlo, rhi, i, j, by, bz, lo, ny, nz)
+                brow *= two
                 for k in range(k0, k1):
                     ww = bf[brow + two * k]
                     of[orow + k] = bf[brow + two * k + one] / ww if ww > 1e-9 else 0.0
@@ -548,10 +557,8 @@ def _reduce_interleaved(buf, out, valid, lo, rlo, rhi):
     vf = valid.reshape(-1)
     for i in prange(bx):
         for j in range(by):
-            k0 = np.uint64(min(rlo[i, j], bz))
-            k1 = np.uint64(max(min(rhi[i, j], bz), k0))
-            orow = np.uint64(((lo[0] + i) * ny + lo[1] + j) * nz + lo[2])
-            brow = np.uint64((i * by + j) * bz) * two
+            k0, k1, orow, brow = _reduced_row(rlo, rhi, i, j, by, bz, lo, ny, nz)
+            brow *= two
             for k in range(np.uint64(0), k0):  # (the buffer is zero here: ww = 0)
                 of[orow + k] = 0.0
                 vf[orow + k] = 0
@@ -577,10 +584,7 @@ def _copy_cells(dens, cnt, out_dens, out_cnt, lo, rlo, rhi):
     df, cf, odf, ocf = dens.reshape(-1), cnt.reshape(-1), out_dens.reshape(-1), out_cnt.reshape(-1)
     for i in prange(bx):
         for j in range(by):
-            k0 = np.uint64(min(rlo[i, j], bz))
-            k1 = np.uint64(max(min(rhi[i, j], bz), k0))
-            orow = np.uint64(((lo[0] + i) * ny + lo[1] + j) * nz + lo[2])
-            brow = np.uint64((i * by + j) * bz)
+            k0, k1, orow, brow = _reduced_row(rlo, rhi, i, j, by, bz, lo, ny, nz)
             for k in range(np.uint64(0), k0):  # (no particle in this cell or beside it)
                 odf[orow + k] = 0.0
                 ocf[orow + k] = 0
