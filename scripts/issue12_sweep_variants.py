@@ -53,12 +53,19 @@ def _update(df, tf, sf, p, sp, sdi, sdj, band):
     d = _solve_eikonal(a, b, c)
     if d < df[p]:
         df[p] = min(d, band)
-        tf[p - sdi] = 1
-        tf[p + sdi] = 1
-        tf[p - sdj] = 1
-        tf[p + sdj] = 1
-        tf[p - one] = 1
-        tf[p + one] = 1
+        levelset.flag_neighbours_flat(tf, p, sdi, sdj)
+
+
+@njit(inline="always")
+def _mark_neighbours(dirty, i, j, k):
+    """Flag the six neighbours of box cell (i, j, k) in the padded ``dirty`` array, by 3-d
+    index (the sweep's marking before 34cdc5c)."""
+    dirty[i, j + 1, k + 1] = 1
+    dirty[i + 2, j + 1, k + 1] = 1
+    dirty[i + 1, j, k + 1] = 1
+    dirty[i + 1, j + 2, k + 1] = 1
+    dirty[i + 1, j + 1, k] = 1
+    dirty[i + 1, j + 1, k + 2] = 1
 
 
 @njit(inline="always")
@@ -93,7 +100,7 @@ def indexed(dist, state, dirty, rlo, rhi, band):
                     e = _solve_eikonal(a, b, c)
                     if e < dist[i + 1, j + 1, k + 1]:
                         dist[i + 1, j + 1, k + 1] = min(e, band)
-                        levelset._mark_neighbours(dirty, i, j, k)
+                        _mark_neighbours(dirty, i, j, k)
 
 
 @njit

@@ -34,24 +34,21 @@ def _solve_eikonal(a, b, c):
         a, b = b, a
     u = a + 1.0
     if u > b:
-        s = 2.0 - (a - b) ** 2
-        u = 0.5 * (a + b + np.sqrt(max(s, 0.0)))
+        u = _two_sided(a, b)
         if u > c:
-            t = a + b + c
-            q = t * t - 3.0 * (a * a + b * b + c * c - 1.0)
-            u = (t + np.sqrt(max(q, 0.0))) / 3.0
+            u = _three_sided(a, b, c)
     return u
 
 
 @njit(inline="always", cache=True)
 def _two_sided(s0, s1):
-    """``_solve_eikonal``'s two-neighbour root for sorted s0 <= s1 (its arithmetic)."""
+    """The eikonal update's two-neighbour root for sorted s0 <= s1."""
     return 0.5 * (s0 + s1 + np.sqrt(max(2.0 - (s0 - s1) ** 2, 0.0)))
 
 
 @njit(inline="always", cache=True)
 def _three_sided(s0, s1, s2):
-    """``_solve_eikonal``'s three-neighbour root for sorted s0 <= s1 <= s2."""
+    """The eikonal update's three-neighbour root for sorted s0 <= s1 <= s2."""
     t = s0 + s1 + s2
     q = t * t - 3.0 * (s0 * s0 + s1 * s1 + s2 * s2 - 1.0)
     return (t + np.sqrt(max(q, 0.0))) / 3.0
@@ -418,9 +415,9 @@ def _row_ranges(state, far, reach, rlo, rhi, ind, inside_only, dirty):
     ind <= 0); the other cells of state 0 get state 2. Each cell to sweep is flagged in
     the padded ``dirty`` (zero before) where a seed lies beside it: the cells the first
     update can change, those one city-block step from a seed (far == 1: seeds alone are
-    at 0). Until 2026-12-24 a pass of its own flagged every seed's six neighbours
-    (``_mark_neighbours``), cells no sweep visits and the padding among them, whose flags
-    no sweep reads. Through flat views at unsigned offsets."""
+    at 0). Until 2026-12-24 a pass of its own flagged every seed's six neighbours, cells
+    no sweep visits and the padding among them, whose flags no sweep reads. Through flat
+    views at unsigned offsets."""
     bx, by, bz = state.shape
     dy, dz = dirty.shape[1], dirty.shape[2]
     sf, ff, tf, df = state.reshape(-1), far.reshape(-1), ind.reshape(-1), dirty.reshape(-1)
@@ -446,14 +443,16 @@ def _row_ranges(state, far, reach, rlo, rhi, ind, inside_only, dirty):
 
 
 @njit(inline="always", cache=True)
-def _mark_neighbours(dirty, i, j, k):
-    """Flag the six neighbours of box cell (i, j, k) in the padded ``dirty`` array."""
-    dirty[i, j + 1, k + 1] = 1
-    dirty[i + 2, j + 1, k + 1] = 1
-    dirty[i + 1, j, k + 1] = 1
-    dirty[i + 1, j + 2, k + 1] = 1
-    dirty[i + 1, j + 1, k] = 1
-    dirty[i + 1, j + 1, k + 2] = 1
+def flag_neighbours_flat(tf, p, sdi, sdj):
+    """Flag the six neighbours of flat offset p (unsigned) in the padded dirty array's
+    flat view tf, of strides (sdi, sdj, 1)."""
+    one = np.uint64(1)
+    tf[p - sdi] = 1
+    tf[p + sdi] = 1
+    tf[p - sdj] = 1
+    tf[p + sdj] = 1
+    tf[p - one] = 1
+    tf[p + one] = 1
 
 
 @njit(cache=True)
@@ -491,12 +490,7 @@ def _sweep_rows(dist, state, dirty, rlo, rhi, ia, ib, si, sj, ka, kb, sk, big):
                 if d < df[p]:
                     df[p] = min(d, big)
                     # only a changed value can change a neighbour's next update
-                    tf[p - sdi] = 1
-                    tf[p + sdi] = 1
-                    tf[p - sdj] = 1
-                    tf[p + sdj] = 1
-                    tf[p - one] = 1
-                    tf[p + one] = 1
+                    flag_neighbours_flat(tf, p, sdi, sdj)
 
 
 @njit(inline="always", cache=True)
