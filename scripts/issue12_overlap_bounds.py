@@ -42,32 +42,9 @@ from omegaconf import OmegaConf
 from neuroflip.learn import nn_solver
 from neuroflip.pipeline.config import CONF_DIR, build_simulation
 from neuroflip.sim import levelset, overlap
-from neuroflip.sim.solvers import mic0_factor, pcg_kernel
 
 _sweep = njit(nogil=True)(levelset.sweep_serial.py_func)
-
-
-def _first_task(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts, use_mean,
-                tau, sigma, it_out, d_hat, finish, scatter, q_prev, old_cells, cells, du, dv,
-                dw, index, lo, dx, flags, open_mask, phi, theta_min, done):
-    """``overlap.sweep_beside_pcg``'s task 0, alone."""
-    precon[:] = mic0_factor(nbr, diag, tau, sigma)
-    it, _ = pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts,
-                       use_mean, True)
-    it_out[0] = it
-    if finish:
-        nd = overlap._norm2(d_hat)
-        nr = overlap._residual_norm(d_hat, x, nbr, diag)
-        res = nr / nd if nd > 0.0 else (0.0 if nr == 0.0 else np.inf)
-        if res <= tol or it >= max_iters:
-            if scatter:
-                overlap._rescatter(x, cells, old_cells, q_prev)
-            overlap._gradient(du, dv, dw, cells, nbr, index, x, lo, dx, flags, open_mask,
-                              phi, theta_min, True)
-            done[0] = 1
-
-
-_task0 = njit(nogil=True)(_first_task)
+_task0 = njit(nogil=True)(overlap.position_task.py_func)  # (task 0, for a Python thread)
 
 
 class Worker:

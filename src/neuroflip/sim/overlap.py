@@ -35,6 +35,31 @@ _rescatter = njit(poisson.rescatter_to_grid.py_func)
 _gradient = njit(_nrt=False)(poisson._apply_gradient_cells.py_func)
 
 
+@njit(cache=True)
+def position_task(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts, use_mean,
+                  tau, sigma, it_out, d_hat, finish, scatter, q_prev, old_cells, cells, du, dv,
+                  dw, index, lo, dx, flags, open_mask, phi, theta_min, done):
+    """``sweep_beside_pcg``'s task 0 on the calling thread, serial kernels only: precon =
+    MIC(0)(nbr, diag), one ``pcg_kernel`` pass from x, and with ``finish`` the potential's
+    rescatter and the displacement's gradient where the pass is done (its arguments and
+    what it writes are the region's, below). A function of its own so that a script can
+    build it nogil for another thread (``scripts/issue12_overlap_bounds.py``)."""
+    precon[:] = mic0_factor(nbr, diag, tau, sigma)
+    it, _ = pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts,
+                       use_mean, True)
+    it_out[0] = it
+    if finish:
+        nd = _norm2(d_hat)
+        nr = _residual_norm(d_hat, x, nbr, diag)
+        res = nr / nd if nd > 0.0 else (0.0 if nr == 0.0 else np.inf)
+        if res <= tol or it >= max_iters:
+            if scatter:
+                _rescatter(x, cells, old_cells, q_prev)
+            _gradient(du, dv, dw, cells, nbr, index, x, lo, dx, flags, open_mask, phi,
+                      theta_min, True)
+            done[0] = 1
+
+
 @njit(parallel=True, cache=True)
 def sweep_beside_pcg(dist, state, dirty, rlo, rhi, band, nbr, diag, b, x, tol, max_iters,
                      precon, label, singular, counts, use_mean, tau, sigma, it_out,
@@ -60,17 +85,7 @@ def sweep_beside_pcg(dist, state, dirty, rlo, rhi, band, nbr, diag, b, x, tol, m
         else:  # (task 0: the calling thread under omp's static schedule, whose caches
             # hold the system it just built: 1.12-1.15 against 1.22-1.25 ms with the tasks
             # the other way round, 19k cells)
-            precon[:] = mic0_factor(nbr, diag, tau, sigma)
-            it, _ = pcg_kernel(nbr, diag, b, x, tol, max_iters, precon, label, singular,
-                               counts, use_mean, True)
-            it_out[0] = it
-            if finish:
-                nd = _norm2(d_hat)
-                nr = _residual_norm(d_hat, x, nbr, diag)
-                res = nr / nd if nd > 0.0 else (0.0 if nr == 0.0 else np.inf)
-                if res <= tol or it >= max_iters:
-                    if scatter:
-                        _rescatter(x, cells, old_cells, q_prev)
-                    _gradient(du, dv, dw, cells, nbr, index, x, lo, dx, flags, open_mask,
-                              phi, theta_min, True)
-                    done[0] = 1
+            position_task(nbr, diag, b, x, tol, max_iters, precon, label, singular, counts,
+                          use_mean, tau, sigma, it_out, d_hat, finish, scatter, q_prev,
+                          old_cells, cells, du, dv, dw, index, lo, dx, flags, open_mask, phi,
+                          theta_min, done)
