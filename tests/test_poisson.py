@@ -230,3 +230,37 @@ def test_the_serial_pcg_passes_are_the_separate_kernels(seed):
         rho = rho_new
     assert it == 15 and res == got_res
     np.testing.assert_array_equal(x, want)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_fluid_regions_by_runs_are_the_searchs_and_scipys(seed):
+    """``_components`` (runs along k joined in a union-find forest) gives the labels of the
+    depth-first search it replaced, numbered by each region's first cell, and the regions
+    of scipy's 6-connected labelling of the FLUID mask."""
+    from scipy import ndimage
+
+    from neuroflip.sim.poisson import (
+        AIR,
+        FLUID,
+        SOLID,
+        _components,
+        _components_dfs,
+        operator_tables,
+    )
+
+    rng = np.random.default_rng(seed)
+    for _ in range(40):
+        shape = tuple(int(x) for x in rng.integers(1, 16, 3))
+        fluid = rng.random(shape) < rng.uniform(0.2, 0.9)
+        flags = np.where(fluid, FLUID, np.where(rng.random(shape) < 0.5, AIR, SOLID))
+        open_mask = rng.integers(0, 2, 6).astype(np.uint8)
+        cells, nbr, _, _, touches_air = operator_tables(flags.astype(np.uint8), open_mask)
+        label, has_air = _components(nbr, touches_air)
+        ref_label, ref_air = _components_dfs(nbr, touches_air)
+        np.testing.assert_array_equal(label, ref_label)
+        np.testing.assert_array_equal(has_air, ref_air)
+        regions, count = ndimage.label(fluid)  # (6-connected: the default structure)
+        assert has_air.shape[0] == count
+        theirs = regions[tuple(cells.T)]
+        # one region for one region: the pairs (ours, theirs) are as many as the regions
+        assert len(set(zip(label.tolist(), theirs.tolist()))) == count

@@ -149,9 +149,81 @@ def _neighbours(flags, cells, index, lo, open_mask, nbr, diag, touches_air, phi,
         touches_air[c] = air
 
 
+@njit(inline="always", cache=True)
+def _root(parent, r):
+    """The root of run r in the forest ``parent`` (path halving)."""
+    while parent[r] != r:
+        parent[r] = parent[parent[r]]
+        r = parent[r]
+    return r
+
+
 @njit(cache=True)
 def _components(nbr, touches_air):
-    """Connected FLUID regions (labels) and, per region, whether it touches AIR."""
+    """Connected FLUID regions (labels) and, per region, whether it touches AIR: the
+    labels of ``_components_dfs``, numbered in the order of each region's first cell.
+    The cells are numbered in (i, j, k) order, so a row's FLUID cells along k come in
+    runs of consecutive numbers (cell c continues the run of c - 1 where its k - 1
+    neighbour is c - 1). One pass over the cells finds the runs and joins them in a
+    union-find forest through each cell's i - 1 and j - 1 neighbours (earlier cells; the
+    relation is symmetric, so the plus sides add nothing), skipping the pair of runs it
+    has just joined (a run's cells mostly meet one run in the row before); then each run
+    takes its root's label, given in the order the roots are first met."""
+    n = nbr.shape[0]
+    run = np.empty(n, np.int32)
+    parent = np.empty(n + 1, np.int32)
+    first = np.empty(n + 1, np.int64)  # each run's first cell
+    run_air = np.zeros(n, np.bool_)
+    nr = 0
+    last_i, last_j = -1, -1  # (the runs the current run was last joined to)
+    for c in range(n):
+        if c > 0 and nbr[c, 4] == c - 1:
+            r = nr - 1
+        else:
+            r = nr
+            parent[r] = r
+            first[r] = c
+            nr += 1
+            last_i, last_j = -1, -1
+        run[c] = r
+        run_air[r] |= touches_air[c]
+        for d in (0, 2):
+            m = nbr[c, d]
+            if m < 0:
+                continue
+            b = run[m]
+            if b == (last_i if d == 0 else last_j):
+                continue
+            if d == 0:
+                last_i = b
+            else:
+                last_j = b
+            ra, rb = _root(parent, r), _root(parent, b)
+            if ra != rb:  # (the larger root under the smaller)
+                if ra < rb:
+                    parent[rb] = ra
+                else:
+                    parent[ra] = rb
+    first[nr] = n
+    label = np.empty(n, np.int32)
+    of_root = np.full(nr, -1, np.int32)
+    air = np.zeros(nr, np.bool_)
+    ncomp = 0
+    for r in range(nr):  # (run r's root is a run <= r: met first at its own turn)
+        root = _root(parent, r)
+        q = of_root[root]
+        if q < 0:
+            q = of_root[root] = ncomp
+            ncomp += 1
+        air[q] |= run_air[r]
+        label[first[r]:first[r + 1]] = q
+    return label, air[:ncomp].copy()
+
+
+@njit(cache=True)
+def _components_dfs(nbr, touches_air):
+    """``_components`` by a depth-first search from each unlabelled cell in order (the
+    kernel before 2026-12-24, kept as the reference of its test)."""
     n = nbr.shape[0]
     label = np.full(n, -1, np.int32)
     stack = np.empty(n, np.int32)
