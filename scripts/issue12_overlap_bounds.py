@@ -34,7 +34,6 @@ import threading
 import time
 
 import numba
-import numpy as np
 from hydra import compose, initialize_config_dir
 from numba import njit
 from omegaconf import OmegaConf
@@ -102,15 +101,7 @@ def rearranged(sim, worker, sweep_beside_assembly, solve_beside_forward):
         else:
             _sweep(*pending.arrays)
         pending.finish(swept=True)
-        vs = sim._volume_solver
-        x = np.zeros(q_sys.n) if x0 is None else np.array(x0, dtype=np.float64)
-        precon, it = np.empty(q_sys.n), np.zeros(1, np.int64)
-        done = np.zeros(1, np.uint8)
-        args = (q_sys.nbr, q_sys.diag, -q_sys.d_hat, x, vs.tol, vs.max_iters, precon,
-                q_sys.label, q_sys.singular, q_sys.counts, q_sys.has_singular, vs.tau,
-                vs.sigma, it, q_sys.d_hat, sim.fast, sim.params.volume_warm_start,
-                sim._q_prev, sim._q_cells, q_sys.cells, *sim._disp, q_sys.index, q_sys.lo,
-                q_sys.dx, q_sys.flags, sim.open_mask, q_sys.ghost_phi, q_sys.theta_min, done)
+        args, x, precon, it, done = sim._position_task_args(q_sys, x0)
         if solve_beside_forward and networks_turn():
             worker.submit(_task0, args)
             state["volume"] = (q_sys, x, precon, it, done)

@@ -492,6 +492,21 @@ class Simulation:
         x0 = q_sys.from_grid(self._q_prev) if self.params.volume_warm_start else None
         return q_sys, x0
 
+    def _position_task_args(self, q_sys, x0):
+        """``overlap.position_task``'s arguments for the position system ``q_sys`` from
+        ``x0`` (None: zero), with the buffers it writes: (args, x, precon, it, done)."""
+        vs = self._volume_solver
+        x = np.zeros(q_sys.n) if x0 is None else np.array(x0, dtype=np.float64)
+        precon = np.empty(q_sys.n)
+        it = np.zeros(1, np.int64)
+        done = np.zeros(1, np.uint8)
+        args = (q_sys.nbr, q_sys.diag, -q_sys.d_hat, x, vs.tol, vs.max_iters, precon,
+                q_sys.label, q_sys.singular, q_sys.counts, q_sys.has_singular, vs.tau,
+                vs.sigma, it, q_sys.d_hat, self.fast, self.params.volume_warm_start,
+                self._q_prev, self._q_cells, q_sys.cells, *self._disp, q_sys.index, q_sys.lo,
+                q_sys.dx, q_sys.flags, self.open_mask, q_sys.ghost_phi, q_sys.theta_min, done)
+        return args, x, precon, it, done
+
     def _sweep_beside_volume_solve(self, pending, q_sys, x0):
         """sim.overlap: the level set's pending inside sweep on one thread, the position
         solve's MIC(0) factor and first PCG pass on the other (sim/overlap.py), which on
@@ -499,18 +514,8 @@ class Simulation:
         displacement's gradient (``_volume_displacement``'s work, in the sweep's time);
         then the swept distances written. Returns what ``_volume_displacement`` finishes
         from."""
-        vs = self._volume_solver
-        x = np.zeros(q_sys.n) if x0 is None else np.array(x0, dtype=np.float64)
-        precon = np.empty(q_sys.n)
-        it = np.zeros(1, np.int64)
-        done = np.zeros(1, np.uint8)
-        overlap.sweep_beside_pcg(*pending.arrays, q_sys.nbr, q_sys.diag, -q_sys.d_hat, x,
-                                 vs.tol, vs.max_iters, precon, q_sys.label, q_sys.singular,
-                                 q_sys.counts, q_sys.has_singular, vs.tau, vs.sigma, it,
-                                 q_sys.d_hat, self.fast, self.params.volume_warm_start,
-                                 self._q_prev, self._q_cells, q_sys.cells, *self._disp,
-                                 q_sys.index, q_sys.lo, q_sys.dx, q_sys.flags, self.open_mask,
-                                 q_sys.ghost_phi, q_sys.theta_min, done)
+        args, x, precon, it, done = self._position_task_args(q_sys, x0)
+        overlap.sweep_beside_pcg(*pending.arrays, *args)
         pending.finish(swept=True)
         return q_sys, x, precon, int(it[0]), bool(done[0])
 
