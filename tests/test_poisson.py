@@ -235,8 +235,8 @@ def test_the_serial_pcg_passes_are_the_separate_kernels(seed):
 @pytest.mark.parametrize("seed", range(4))
 def test_fluid_regions_by_runs_are_the_searchs_and_scipys(seed):
     """``_components`` (runs along k joined in a union-find forest) gives the labels of the
-    depth-first search it replaced, numbered by each region's first cell, and the regions
-    of scipy's 6-connected labelling of the FLUID mask."""
+    depth-first search it replaced, numbered by each region's first cell, their cell
+    counts, and the regions of scipy's 6-connected labelling of the FLUID mask."""
     from scipy import ndimage
 
     from neuroflip.sim.poisson import (
@@ -255,10 +255,12 @@ def test_fluid_regions_by_runs_are_the_searchs_and_scipys(seed):
         flags = np.where(fluid, FLUID, np.where(rng.random(shape) < 0.5, AIR, SOLID))
         open_mask = rng.integers(0, 2, 6).astype(np.uint8)
         cells, nbr, _, _, touches_air = operator_tables(flags.astype(np.uint8), open_mask)
-        label, has_air = _components(nbr, touches_air)
+        label, has_air, counts = _components(nbr, touches_air)
         ref_label, ref_air = _components_dfs(nbr, touches_air)
         np.testing.assert_array_equal(label, ref_label)
         np.testing.assert_array_equal(has_air, ref_air)
+        np.testing.assert_array_equal(counts, np.bincount(ref_label, minlength=ref_air.shape[0]))
+        assert counts.dtype == np.float64
         regions, count = ndimage.label(fluid)  # (6-connected: the default structure)
         assert has_air.shape[0] == count
         theirs = regions[tuple(cells.T)]

@@ -160,8 +160,9 @@ def _root(parent, r):
 
 @njit(cache=True)
 def _components(nbr, touches_air):
-    """Connected FLUID regions (labels) and, per region, whether it touches AIR: the
-    labels of ``_components_dfs``, numbered in the order of each region's first cell.
+    """Connected FLUID regions (labels) and, per region, whether it touches AIR and its
+    number of cells (float64): the labels of ``_components_dfs``, numbered in the order of
+    each region's first cell, and the counts of ``np.bincount`` of them.
     The cells are numbered in (i, j, k) order, so a row's FLUID cells along k come in
     runs of consecutive numbers (cell c continues the run of c - 1 where its k - 1
     neighbour is c - 1). One pass over the cells finds the runs and joins them in a
@@ -208,6 +209,7 @@ def _components(nbr, touches_air):
     label = np.empty(n, np.int32)
     of_root = np.full(nr, -1, np.int32)
     air = np.zeros(nr, np.bool_)
+    counts = np.zeros(nr, np.float64)
     ncomp = 0
     for r in range(nr):  # (run r's root is a run <= r: met first at its own turn)
         root = _root(parent, r)
@@ -216,14 +218,16 @@ def _components(nbr, touches_air):
             q = of_root[root] = ncomp
             ncomp += 1
         air[q] |= run_air[r]
+        counts[q] += first[r + 1] - first[r]
         label[first[r]:first[r + 1]] = q
-    return label, air[:ncomp].copy()
+    return label, air[:ncomp].copy(), counts[:ncomp].copy()
 
 
 @njit(cache=True)
 def _components_dfs(nbr, touches_air):
-    """``_components`` by a depth-first search from each unlabelled cell in order (the
-    kernel before 2026-12-24, kept as the reference of its test)."""
+    """``_components``' labels and AIR contact (no counts) by a depth-first search from each
+    unlabelled cell in order (the kernel before 2026-12-24, kept as the reference of its
+    test)."""
     n = nbr.shape[0]
     label = np.full(n, -1, np.int32)
     stack = np.empty(n, np.int32)
@@ -775,9 +779,8 @@ def assemble(flags, lo, hi, open_mask, u, v, w, dt, dx, rho, phi=None,
     touches_air = np.empty(n, np.bool_)
     _neighbours(flags, cells, index, lo, open_mask, nbr, diag, touches_air, ghost_phi,
                 float(theta_min))
-    label, has_air = _components(nbr, touches_air)
+    label, has_air, counts = _components(nbr, touches_air)
     singular = ~has_air
-    counts = np.bincount(label, minlength=singular.shape[0]).astype(np.float64)
     d_hat = np.empty(n)
     _divergence(*_c_order(u, v, w), cells, dt / dx, d_hat)
     source = NO_SOURCE
@@ -856,9 +859,8 @@ def assemble_from_divergence(flags, d_hat_grid, open_mask, dt=1.0, dx=1.0, rho=1
     cells, nbr, diag, index, touches_air = operator_tables(flags, open_mask, diag_grid)
     lo = np.zeros(3, np.int64)
     hi = np.array(flags.shape, np.int64)
-    label, has_air = _components(nbr, touches_air)
+    label, has_air, counts = _components(nbr, touches_air)
     singular = ~has_air
-    counts = np.bincount(label, minlength=singular.shape[0]).astype(np.float64)
     d_hat = np.ascontiguousarray(d_hat_grid[cells[:, 0], cells[:, 1], cells[:, 2]], np.float64)
     return PoissonSystem(flags, lo, hi, cells, index, nbr, diag, d_hat, label, singular, counts,
                          dt, dx, rho)
