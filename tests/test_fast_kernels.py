@@ -1121,6 +1121,9 @@ def test_overlap_gives_the_same_frames(monkeypatch):
     on one thread; the sweep is the same bit for bit). Its first task also finishes the
     converged passes (the potential's rescatter and the displacement's gradient, done[0]
     = 1): at least one of them here, so that path is what the frames compare."""
+    import inspect
+
+    from neuroflip.learn import nn_solver, step_region
     from neuroflip.learn.nn_solver import NNSolver
     from neuroflip.sim import simulation
 
@@ -1132,6 +1135,17 @@ def test_overlap_gives_the_same_frames(monkeypatch):
         calls.append(int(args[-1][0]))  # (done)
 
     monkeypatch.setattr(simulation.overlap, "sweep_beside_pcg", counted)
+    # past the warm-up the network's step runs its region (learn/step_region.py), whose
+    # task 0 runs the same position task
+    run = nn_solver.RegionForward.run
+    at = list(inspect.signature(step_region.assemble_sweep_forward.py_func).parameters)
+
+    def counted_region(self, kernel, args):
+        run(self, kernel, args)
+        if args[at.index("position")] and args[at.index("meta")][2]:
+            calls.append(int(args[at.index("done")][0]))
+
+    monkeypatch.setattr(nn_solver.RegionForward, "run", counted_region)
     rows = {}
     for mode in ("off", "on"):
         cfg = compose("simulate", ["scene=dam_break", "resolution=24", "frames=10",
@@ -1146,6 +1160,54 @@ def test_overlap_gives_the_same_frames(monkeypatch):
         assert a["substeps"] == b["substeps"] and a["particles"] == b["particles"]
         assert abs(a["volume_ratio"] - b["volume_ratio"]) < 1e-9
         assert abs(a["kinetic_energy"] - b["kinetic_energy"]) <= 1e-9 * a["kinetic_energy"]
+
+
+@pytest.mark.parametrize("threads", [2, 1])
+def test_the_networks_step_region_gives_the_stages_bits(threads, monkeypatch):
+    """The network's step in one region (learn/step_region.py: the assembly and the
+    position solve beside the inside sweep, then the forward pass on both threads) gives
+    the particles and grids of the stages one by one, bit for bit, and on one thread too
+    (its tasks then run one after the other: the forward falls to the second). The
+    region runs on every substep past the warm-up."""
+    from neuroflip.learn import nn_solver
+    from neuroflip.learn.nn_solver import NNSolver
+    from neuroflip.sim.simulation import Simulation
+
+    ran = []
+    run = nn_solver.RegionForward.run
+
+    def counted(self, kernel, args):
+        ran.append(1)
+        run(self, kernel, args)
+
+    monkeypatch.setattr(nn_solver.RegionForward, "run", counted)
+    plan = Simulation._region_plan
+    before = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        out = {}
+        for region in (False, True):
+            monkeypatch.setattr(Simulation, "_region_plan", plan if region else
+                                (lambda self, pending, dt: None))
+            cfg = compose("simulate", ["scene=dam_break", "resolution=24", "frames=8",
+                                       "sim.overlap=on"])
+            sim = build_simulation(cfg, solver=NNSolver(warmup_frames=2))
+            steps = 0
+            for f in range(8):
+                row = sim.advance_frame()
+                steps += row["substeps"] if f >= 2 else 0
+            out[region] = (sim.pos.copy(), sim.vel.copy(), sim._phi.copy(),
+                           [a.copy() for a in sim.u], sim.p_prev.copy())
+            if region:
+                assert len(ran) == steps > 0
+            else:
+                assert not ran
+    finally:
+        numba.set_num_threads(before)
+    for a, b in zip(out[False][:3] + (out[False][4],), out[True][:3] + (out[True][4],)):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(out[False][3], out[True][3]):
+        np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize("axis", [0, 1, 2])

@@ -264,3 +264,18 @@ def test_failed_run_in_a_sweep_does_not_stop_the_others(tiny, tmp_path):
     assert len(runs) == 2
     assert (runs[0] / "checkpoints" / "last.ckpt").is_file()
     assert "no such dataset file" in (runs[1] / "FAILED").read_text()
+
+
+def test_the_compiled_frame_scale_is_unit_scales_to_the_bit():
+    """``units.frame_scale`` (the step region's unit scale, compiled) sums d_hat * d_hat in
+    numpy's pairwise order: ``unit_scale("frame")``'s bits at every size, through the
+    block of 128, the halvings at multiples of eight and the floor."""
+    from neuroflip.learn.units import frame_scale, unit_scale
+
+    rng = np.random.default_rng(0)
+    sizes = list(range(0, 300)) + [1000, 4097, 8192, 8193, 18977, 65537, 100003]
+    for n in sizes:
+        for magnitude in (1e-7, 1e-3, 1.0):
+            d = rng.standard_normal(n) * magnitude
+            assert frame_scale(d, np.empty(n)) == unit_scale("frame", 0.01, 0.1, d_hat=d)
+    assert frame_scale(np.zeros(50), np.empty(50)) == 1.0  # (below the floor)

@@ -266,3 +266,48 @@ def test_fluid_regions_by_runs_are_the_searchs_and_scipys(seed):
         theirs = regions[tuple(cells.T)]
         # one region for one region: the pairs (ours, theirs) are as many as the regions
         assert len(set(zip(label.tolist(), theirs.tolist()))) == count
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_assembly_as_one_task_is_assemble(seed):
+    """``assemble_task`` (the assembly after the numbering, serial, into buffers: a task
+    of the network's step region) gives ``assemble``'s position-mode system bit for bit,
+    with and without the ghost-fluid phi and the volume source."""
+    from neuroflip.sim import poisson
+
+    rng = np.random.default_rng(seed)
+    for t in range(12):
+        shape = tuple(int(x) for x in rng.integers(3, 14, 3))
+        flags = np.where(rng.random(shape) < 0.6, poisson.FLUID,
+                         np.where(rng.random(shape) < 0.7, poisson.AIR, poisson.SOLID))
+        flags = flags.astype(np.uint8)
+        lo, hi = np.zeros(3, np.int64), np.array(shape, np.int64)
+        open_mask = rng.integers(0, 2, 6).astype(np.uint8)
+        u = rng.standard_normal((shape[0] + 1, shape[1], shape[2]))
+        v = rng.standard_normal((shape[0], shape[1] + 1, shape[2]))
+        w = rng.standard_normal((shape[0], shape[1], shape[2] + 1))
+        phi = rng.standard_normal(shape) if t % 2 else poisson.NO_PHI
+        density = rng.random(shape) * 1.3
+        stiffness = 0.3 if t % 3 else 0.0
+        ref = poisson.assemble(flags, lo, hi, open_mask, u, v, w, 0.01, 0.1, 1000.0,
+                               phi=phi if phi.size else None, density=density,
+                               stiffness=stiffness, volume_mode="position")
+        index = np.empty(shape, np.int32)
+        cells = poisson._number_fluid_cells(flags, lo, hi, index)
+        n = cells.shape[0]
+        nbr, touches_air = np.empty((n, 6), np.int32), np.empty(n, np.bool_)
+        diag, d_hat, counts = np.empty(n), np.empty(n), np.empty(n)
+        source = np.empty(n) if stiffness > 0 else poisson.NO_SOURCE
+        label, singular = np.empty(n, np.int32), np.empty(n, np.bool_)
+        meta = np.zeros(4, np.int64)
+        poisson.assemble_task(flags, cells, index, lo, open_mask, u, v, w, 0.01 / 0.1, phi,
+                              poisson.THETA_MIN, density, stiffness, nbr, diag, touches_air,
+                              d_hat, source, label, singular, counts, meta)
+        m = int(meta[0])
+        for ours, theirs in ((cells, ref.cells), (index, ref.index), (nbr, ref.nbr),
+                             (diag, ref.diag), (d_hat, ref.d_hat), (label, ref.label),
+                             (singular[:m], ref.singular), (counts[:m], ref.counts),
+                             (source, ref.position_source)):
+            np.testing.assert_array_equal(ours, theirs)
+        assert bool(meta[1]) == bool(ref.singular.any())
+        assert bool(meta[2]) == bool(np.any(ref.position_source))

@@ -142,26 +142,42 @@ def _local_forward(cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale, f
     ff, pf = flags.reshape(-1), phi.reshape(-1)
     nblk = (n + BLOCK - 1) // BLOCK
     for t in prange(T):
-        A, H1, H2, h = _block_buffers(ni, nh)
-        ls = np.empty(BLOCK, np.float32)
-        p0 = np.empty(BLOCK, np.float32)
+        A, H1, H2, h, ls, p0 = local_block_buffers(ni, nh)
         for blk in range((t * nblk) // T, ((t + 1) * nblk) // T):
-            c0 = blk * BLOCK
-            m = min(BLOCK, n - c0)
-            for b in range(m):
-                ls[b] = local_cell_raw(c0 + b, cells, nbr, lo, hi, ff, pf, ny, nz, r, diag,
-                                       A, b, BLOCK)
-                p0[b] = np.float32(pp[c0 + b]) * inv_scale
-            # (local_cell's scale and divisions, as vector loops over the block's cells:
-            # the same float32 operations, each rounded as IEEE rounds it)
-            for b in range(m):
-                ls[b] = local_scale(ls[b], floor)
-            for d in range(7):
-                for b in range(m):
-                    A[d * BLOCK + b] = A[d * BLOCK + b] / ls[b]
-            layers(W0, b0, Wh, bh, Wo, bo, A, H1, H2, h, ni, nh)
-            for b in range(m):
-                out[c0 + b] = pressure_from_local(h[b], ls[b], p0[b], scale)
+            local_block(blk, cells, nbr, lo, hi, ff, pf, ny, nz, r, diag, pp, inv_scale, floor,
+                        W0, b0, Wh, bh, Wo, bo, scale, out, A, H1, H2, h, ls, p0, ni, nh)
+
+
+@njit(inline="always", cache=True)
+def local_block_buffers(ni, nh):
+    """A thread's buffers for ``local_block``: ``_block_buffers``' and the block's scales
+    and previous pressures."""
+    A, H1, H2, h = _block_buffers(ni, nh)
+    return A, H1, H2, h, np.empty(BLOCK, np.float32), np.empty(BLOCK, np.float32)
+
+
+@njit(inline="always", cache=True)
+def local_block(blk, cells, nbr, lo, hi, ff, pf, ny, nz, r, diag, pp, inv_scale, floor, W0, b0,
+                Wh, bh, Wo, bo, scale, out, A, H1, H2, h, ls, p0, ni, nh):
+    """Block blk (cells blk BLOCK ..) of ``_local_forward``: its inputs, layers and
+    pressures into out (r: every cell's residual, done before; ff, pf: the flat flags and
+    phi; the buffers ``local_block_buffers``'). The same numbers on any thread."""
+    n = cells.shape[0]
+    c0 = blk * BLOCK
+    m = min(BLOCK, n - c0)
+    for b in range(m):
+        ls[b] = local_cell_raw(c0 + b, cells, nbr, lo, hi, ff, pf, ny, nz, r, diag, A, b, BLOCK)
+        p0[b] = np.float32(pp[c0 + b]) * inv_scale
+    # (local_cell's scale and divisions, as vector loops over the block's cells: the same
+    # float32 operations, each rounded as IEEE rounds it)
+    for b in range(m):
+        ls[b] = local_scale(ls[b], floor)
+    for d in range(7):
+        for b in range(m):
+            A[d * BLOCK + b] = A[d * BLOCK + b] / ls[b]
+    layers(W0, b0, Wh, bh, Wo, bo, A, H1, H2, h, ni, nh)
+    for b in range(m):
+        out[c0 + b] = pressure_from_local(h[b], ls[b], p0[b], scale)
 
 
 def supports(layers) -> bool:
@@ -213,12 +229,18 @@ class CpuMLP:
     def _run(self, kernel, slot, args):
         """kernel(*args) through its compiled entry point, kept in attribute ``slot`` once
         the first call has compiled (or loaded from the cache) it for these widths."""
-        entry = getattr(self, slot)
+        entry = getattr(self, slot, None)
         if entry is not None:
             entry(*args)
             return
         kernel(*args)
         setattr(self, slot, _literal_entry(kernel, self.ni, self.nh))
+
+    def run(self, kernel, slot, args):
+        """``kernel(*args, ni, nh)`` (a kernel whose last two arguments are this network's
+        literal widths, as ``_local_forward``'s: ``learn/step_region.py``'s region),
+        through its compiled entry point kept in attribute ``slot``."""
+        self._run(kernel, slot, (*args, self.ni, self.nh))
 
     def local_pressure(self, cells, nbr, lo, hi, flags, phi, pp, diag, d_hat, inv_scale,
                        floor, r, scale, out):

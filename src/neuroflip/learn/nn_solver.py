@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from neuroflip.learn.cpu_mlp import BLOCK
 from neuroflip.learn.cpu_mlp import supports as cpu_mlp_supports
 from neuroflip.learn.features import (
     NEEDS,
@@ -171,6 +172,23 @@ class NNSolver(PressureSolver):
         self.corrections = 0
         self.name = f"nn:{path.stem}" if checkpoint else "nn"
         self.last_timing = {}
+        self._given = None  # a pressure the step's region computed (region_forward)
+
+    def region_forward(self, frame, dt, dx, gravity):
+        """The simulator's offer to run this step's forward pass in its own region, beside
+        the assembly, the inside sweep and the position solve (``learn/step_region.py``):
+        a ``RegionForward`` where this step's solve is the fused numba forward pass of a
+        ``local`` network, once (past the warm-up, ``iterations`` 1), else None. Its
+        pressure comes back through ``RegionForward.give``, which the next ``predict``
+        takes in place of its own forward pass (the same numbers)."""
+        if not (self.fused_forward and self.iterations == 1) or frame < self.warmup_frames:
+            return None
+        units_frame = self.units == "frame"
+        try:
+            fixed = 1.0 if units_frame else unit_scale(self.units, dt, dx, gravity)
+        except ValueError:  # (predict says why, with the frame)
+            return None
+        return RegionForward(self, units_frame, fixed)
 
     def features(self, system, p_prev=None) -> np.ndarray:
         """float32 (n, dim) features of the system's FLUID cells: from the simulator's
@@ -204,6 +222,15 @@ class NNSolver(PressureSolver):
         default; each later pass reads the last one's pressure as p_prev) and, with
         ``mass_fix``, each AIR-touching region's net surface flux made an exact solve's."""
         t0 = time.perf_counter()
+        given, self._given = self._given, None
+        if given is not None and given[0] is system:  # (the step's region ran the
+            given = given[1]                          # forward pass: region_forward)
+            if self.mass_fix and len(given):
+                system.conserve_volume(given, self.mass_fix)
+            self.last_timing = {"features_ms": 0.0,
+                                "forward_ms": (time.perf_counter() - t0) * 1e3,
+                                "cells": int(system.n), "fused": True, "in_region": True}
+            return given
         try:
             scale = unit_scale(self.units, system.dt, system.dx, system.gravity,
                                system.d_hat if self.units == "frame" else None)
@@ -269,6 +296,35 @@ class NNSolver(PressureSolver):
         r.fallback = self.fallbacks > before
         r.corrected = self.corrections > corrected
         return r
+
+
+class RegionForward:
+    """What the step's region (``learn/step_region.py``) needs of an ``NNSolver`` for its
+    forward pass, and the way its pressure goes back."""
+
+    def __init__(self, solver, units_frame, fixed_scale):
+        self.solver = solver
+        self.cpu = solver.forward.cpu
+        self.units_frame = bool(units_frame)
+        self.fixed_scale = float(fixed_scale)
+        self.block = BLOCK
+
+    def scale_args(self):
+        """(units_frame, fixed_scale): the unit scale is d_hat's rms, or this number."""
+        return self.units_frame, self.fixed_scale
+
+    def forward_args(self):
+        """(floor, W0, b0, Wh, bh, Wo, bo) of the ``local`` network."""
+        return (self.solver._local.floor, *self.cpu._weights())
+
+    def run(self, kernel, args):
+        """kernel(*args, ni, nh) through the network's compiled entry point."""
+        self.cpu.run(kernel, "_region_entry", args)
+
+    def give(self, system, p):
+        """The pressure (per FLUID cell) of ``system`` that the solver's next ``predict``
+        of that system returns (a predict of another system drops it)."""
+        self.solver._given = (system, p)
 
 
 class HybridSolver(NNSolver):

@@ -28,6 +28,7 @@ loop sees training's inputs bit for bit.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 UNITS = ("p_hat", "gravity", "frame")
 DEFAULT_GRAVITY = 9.81  # every dataset before frames carried their own ``gravity``
@@ -66,6 +67,90 @@ def unit_scale(units, dt, dx, gravity=DEFAULT_GRAVITY, d_hat=None) -> float:
         raise ValueError(f"units=gravity needs gravity > 0 and dt > 0 (gravity={gravity}, "
                          f"dt={dt}): use a network trained with units=p_hat")
     return s
+
+
+@njit(inline="always", cache=True)
+def _pairwise_leaf(a, lo, n):
+    """numpy's pairwise sum of a block of n <= 128: eight accumulators (n >= 8), then the
+    rest in order."""
+    if n < 8:
+        s = 0.0
+        for i in range(lo, lo + n):
+            s += a[i]
+        return s
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        s += a[lo + i]
+        i += 1
+    return s
+
+
+@njit(cache=True)
+def _pairwise_sum(a, lo, n):
+    """numpy's sum of a[lo:lo + n] (float64, contiguous), in its order: its pairwise
+    summation (blocks of up to 128 in eight accumulators, larger ranges halved at a
+    multiple of eight and the halves' sums added), so the same bits as ``np.sum``. Its
+    recursion walked with a stack of its own (numba links no recursive function into a
+    cached caller)."""
+    if n <= 128:
+        return _pairwise_leaf(a, lo, n)
+    at = np.empty(64, np.int64)  # (depth <= log2(n / 128) + 1)
+    size = np.empty(64, np.int64)
+    stage = np.empty(64, np.int64)
+    vals = np.empty(64, np.float64)
+    sp, vp = 1, 0
+    at[0], size[0], stage[0] = lo, n, 0
+    while sp > 0:
+        t = sp - 1
+        m = size[t]
+        if m <= 128:
+            vals[vp] = _pairwise_leaf(a, at[t], m)
+            vp += 1
+            sp -= 1
+            continue
+        half = m // 2
+        half -= half % 8
+        if stage[t] == 0:  # the left half first
+            stage[t] = 1
+            at[sp], size[sp], stage[sp] = at[t], half, 0
+            sp += 1
+        elif stage[t] == 1:  # then the right
+            stage[t] = 2
+            at[sp], size[sp], stage[sp] = at[t] + half, m - half, 0
+            sp += 1
+        else:  # left + right
+            vals[vp - 2] = vals[vp - 2] + vals[vp - 1]
+            vp -= 1
+            sp -= 1
+    return vals[0]
+
+
+@njit(cache=True)
+def frame_scale(d_hat, work):
+    """``unit_scale("frame", ...)`` of d_hat in compiled code (a task of a parallel region
+    that assembles the system itself): the same bits where numpy sums as
+    ``_pairwise_sum`` does (``tests``: against ``unit_scale``). ``work``: n float64 of
+    room for d * d."""
+    n = d_hat.shape[0]
+    if n == 0:
+        return 1.0
+    for c in range(n):
+        work[c] = d_hat[c] * d_hat[c]
+    rms = np.sqrt(_pairwise_sum(work, 0, n) / n)
+    return rms if rms > FRAME_FLOOR else 1.0
 
 
 def to_units(x, variant, scale):

@@ -752,6 +752,53 @@ class PoissonSystem:
         return v, c.astype(np.int64), np.cumsum(indptr)
 
 
+# serial builds of the assembly's parallel kernels, for a task of a parallel region
+# (``assemble_task``; prange runs as range: the same numbers per cell). Not cached on their
+# own: the caller's cache holds their code.
+_neighbours_serial = njit(_neighbours.py_func)
+_divergence_serial = njit(_divergence.py_func)
+_volume_source_serial = njit(_volume_source.py_func)
+
+
+@njit(cache=True)
+def assemble_task(flags, cells, index, lo, open_mask, u, v, w, dt_dx, phi, theta_min,
+                  density, stiffness, nbr, diag, touches_air, d_hat, source, label, singular,
+                  counts, meta):
+    """``assemble``'s work after the numbering (``cells``, ``index``: its
+    ``_number_fluid_cells``) on the calling thread, into the caller's buffers, for the
+    position mode (``volume_mode="position"``; ``stiffness`` 0: no source): nbr, diag,
+    touches_air, d_hat and source (n each; source the position source), label (n), and
+    the regions' singular and counts flags in their first meta[0] entries (n room);
+    meta[1] = 1 where some region is singular, meta[2] = 1 where the source is nonzero
+    somewhere. The same numbers as ``assemble`` (its kernels, serial)."""
+    _neighbours_serial(flags, cells, index, lo, open_mask, nbr, diag, touches_air, phi,
+                       theta_min)
+    lab, has_air, cnt = _components(nbr, touches_air)
+    m = has_air.shape[0]
+    meta[0] = m
+    any_singular = False
+    for q in range(m):
+        singular[q] = not has_air[q]
+        counts[q] = cnt[q]
+        any_singular |= singular[q]
+    label[:] = lab
+    meta[1] = 1 if any_singular else 0
+    _divergence_serial(u, v, w, cells, dt_dx, d_hat)
+    has_source = False
+    if stiffness > 0:
+        _volume_source_serial(source, cells, density, touches_air, stiffness)
+        if any_singular:
+            project_out_mean(d_hat, label, singular[:m], counts[:m])
+            project_out_mean(source, label, singular[:m], counts[:m])
+        for c in range(source.shape[0]):
+            if source[c] != 0.0:
+                has_source = True
+                break
+    elif any_singular:
+        project_out_mean(d_hat, label, singular[:m], counts[:m])
+    meta[2] = 1 if has_source else 0
+
+
 def _c_order(*grids):
     """The grids as C-ordered arrays (themselves where they are: the kernels read flat
     views)."""

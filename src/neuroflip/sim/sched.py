@@ -17,6 +17,33 @@ from numba import types
 from numba.core.extending import intrinsic
 
 
+def _fetch_add(ordering):
+    def typer(typingctx, counter, i, value):
+        if not (isinstance(counter, types.Array) and counter.dtype == types.int64
+                and isinstance(i, types.Integer) and isinstance(value, types.Integer)):
+            return None
+        sig = types.int64(counter, i, value)
+
+        def codegen(context, builder, signature, args):
+            arr = context.make_array(signature.args[0])(context, builder, args[0])
+            idx = context.cast(builder, args[1], signature.args[1], types.int64)
+            val = context.cast(builder, args[2], signature.args[2], types.int64)
+            return builder.atomic_rmw("add", builder.gep(arr.data, [idx]), val, ordering)
+
+        return sig, codegen
+
+    return typer
+
+
+@intrinsic
+def fetch_add_seq(typingctx, counter, i, value):
+    """``fetch_add`` with sequentially consistent ordering: a flag between two tasks of a
+    region (``learn.step_region``). Adding 1 publishes what the task wrote before it;
+    adding 0 reads the flag, and what the other task wrote before setting it is then
+    visible (the compiler moves no load or store across it)."""
+    return _fetch_add("seq_cst")(typingctx, counter, i, value)
+
+
 @intrinsic
 def fetch_add(typingctx, counter, i, value):
     """``old = counter[i]; counter[i] += value; return old``, atomically (an int64

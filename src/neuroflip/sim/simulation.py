@@ -374,10 +374,7 @@ class Simulation:
                              density=self.density if vc else None,
                              stiffness=self.params.volume_stiffness if vc else 0.0,
                              volume_mode=self.volume_mode)
-        s.frame = self.frame
-        s.gravity = float(self.params.gravity)
-        s.live = {"p_prev": self.p_prev, "phi": self._phi, "flags": self.flags, "u": self.u,
-                  "u_old": u_old}
+        self._step_system(s, u_old)
         # extras are crops to the active box, which holds every FLUID cell and its
         # neighbours (but at the grid's own sides, beyond which lies SOLID or AIR)
         need = self.capture
@@ -391,6 +388,90 @@ class Simulation:
         if "u_prev" in need:
             s.extras["u_prev"] = cell_centred_box(*u_old, self.lo, self.hi, dt / self.dx)
         return s
+
+    def _step_system(self, s, u_old):
+        """The step's own fields of its system ``s``: its frame, gravity and the live grids."""
+        s.frame = self.frame
+        s.gravity = float(self.params.gravity)
+        s.live = {"p_prev": self.p_prev, "phi": self._phi, "flags": self.flags, "u": self.u,
+                  "u_old": u_old}
+        return s
+
+    def _region_plan(self, pending, dt):
+        """Where the solver's forward pass can run in the step's region with the assembly,
+        the inside sweep and the position solve (``learn/step_region.py``): its plan (the
+        solver's ``region_forward``), else None. The fast path with sim.overlap's sweep
+        pending, the position mode, and no system a caller keeps (capture, benches'
+        snapshots); the solver says whether this step's solve is its forward pass."""
+        offer = getattr(self.solver, "region_forward", None)
+        if (offer is None or pending is None or not self.fast or self.capture
+                or self.snapshot_live or self.volume_mode != "position"
+                or not self.params.fluid_only):
+            return None
+        return offer(self.frame, dt, self.dx, float(self.params.gravity))
+
+    def _assemble_in_region(self, plan, pending, dt, u_old, volume_due):
+        """The step's system, its network pressure handed to the solver, and the position
+        solve's start (``_volume_started``), from one region (``learn/step_region.py``):
+        ``poisson.assemble``'s fields (the numbering here, the rest in the region), the
+        pending sweep's distances in phi. The same numbers as the stages one by one."""
+        from neuroflip.learn.step_region import BLOCKS_DONE, SYNC_SLOTS, assemble_sweep_forward
+
+        p = self.params
+        ghost = p.free_surface == "ghost"
+        vc = p.volume_correction
+        stiffness = float(p.volume_stiffness) if vc else 0.0
+        lo, hi = np.asarray(self.lo, np.int64), np.asarray(self.hi, np.int64)
+        flags = np.ascontiguousarray(self.flags)
+        index = np.empty(tuple(np.maximum(hi - lo, 0)), np.int32)
+        cells = poisson._number_fluid_cells(flags, lo, hi, index)
+        n = cells.shape[0]
+        nbr = np.empty((n, 6), np.int32)
+        diag, d_hat, x, negsrc, precon, work, out = (np.empty(n) for _ in range(7))
+        touches_air = np.empty(n, np.bool_)
+        source = np.empty(n) if stiffness > 0 else poisson.NO_SOURCE
+        label = np.empty(n, np.int32)
+        singular = np.empty(n, np.bool_)
+        counts = np.empty(n)
+        meta = np.zeros(4, np.int64)
+        pp = np.empty(n, np.float32)
+        r = np.empty(n, np.float32)
+        sync = np.zeros(SYNC_SLOTS, np.int64)
+        scale_out = np.zeros(1)
+        ghost_phi = np.ascontiguousarray(self._phi, np.float64) if ghost else poisson.NO_PHI
+        position = bool(volume_due) and stiffness > 0
+        self._ensure_volume()
+        vs = self._volume_solver
+        it = np.zeros(1, np.int64)
+        done = np.zeros(1, np.uint8)
+        u, v, w = poisson._c_order(*self.u)
+        dist, state, dirty, rlo, rhi, band = pending.arrays
+        density = np.ascontiguousarray(self.density) if vc else self.density
+        plan.run(assemble_sweep_forward, (
+            dist, state, dirty, rlo, rhi, band, pending.lo, pending.ind,
+            flags, cells, index, lo, hi, self.open_mask, u, v, w, dt / self.dx, self._phi,
+            ghost_phi, poisson.THETA_MIN, density, stiffness, nbr, diag, touches_air,
+            d_hat, source, label, singular, counts, meta,
+            position, bool(p.volume_warm_start), x, negsrc, vs.tol, vs.max_iters, precon,
+            vs.tau, vs.sigma, it, self.fast, self._q_prev, self._q_cells, *self._disp,
+            self.dx, done, self.p_prev, pp, r, work, *plan.scale_args(), scale_out,
+            *plan.forward_args(), out, sync))
+        m = int(meta[0])
+        system = self._step_system(poisson.PoissonSystem(
+            self.flags, lo, hi, cells, index, nbr, diag, d_hat, label, singular[:m].copy(),
+            counts[:m].copy(), dt, self.dx, p.rho, ghost_phi=ghost_phi,
+            theta_min=float(poisson.THETA_MIN), source=poisson.NO_SOURCE,
+            position_source=source), u_old)
+        nblk = -(-n // plan.block)
+        if int(sync[BLOCKS_DONE]) != nblk:
+            raise RuntimeError(f"the step's region ran {int(sync[BLOCKS_DONE])} of the "
+                               f"forward's {nblk} blocks")
+        plan.give(system, out)
+        if position and meta[2] != 0:
+            q_sys = replace(system, d_hat=negsrc, position_source=poisson.NO_SOURCE,
+                            extras={}, live=None)
+            self._volume_started = (q_sys, x, precon, int(it[0]), bool(done[0]))
+        return system
 
     def crop_border(self, lo, hi):
         """uint8[6]: 1 where beyond a side of the box [lo, hi) lies AIR (an open side of the
@@ -480,17 +561,21 @@ class Simulation:
         src = system.position_source
         if src.shape[0] == 0 or not np.any(src):
             return None
-        if self._disp is None:
-            self._disp = [np.zeros_like(a) for a in self.u]
-            self._disp_valid = None if self.fast else [np.zeros_like(a) for a in self.valid]
-            self._volume_solver = PCGSolver(tol=self.params.volume_tol, max_iters=200)
-            self._q_prev = np.zeros(self.grid.shape)
+        self._ensure_volume()
         q_sys = replace(system, d_hat=-src, position_source=poisson.NO_SOURCE, extras={},
                         live=None)
         # sim.volume_warm_start: from the last step's potential (the source changes little
         # from step to step; a potential is a displacement's, no dt to rescale)
         x0 = q_sys.from_grid(self._q_prev) if self.params.volume_warm_start else None
         return q_sys, x0
+
+    def _ensure_volume(self):
+        """The position solve's solver and grids, made on first use."""
+        if self._disp is None:
+            self._disp = [np.zeros_like(a) for a in self.u]
+            self._disp_valid = None if self.fast else [np.zeros_like(a) for a in self.valid]
+            self._volume_solver = PCGSolver(tol=self.params.volume_tol, max_iters=200)
+            self._q_prev = np.zeros(self.grid.shape)
 
     def _position_task_args(self, q_sys, x0):
         """``overlap.position_task``'s arguments for the position system ``q_sys`` from
@@ -630,14 +715,24 @@ class Simulation:
         with self._timed("forces"):
             self._apply_forces(dt)
             self._enforce_boundaries()
-        with self._timed("assemble"):
-            system = self._build_system(dt, u_old)
-            # debug (sim.fluid_only: false): classical solvers iterate over every box cell
-            embedded = poisson.embed_in_box(system) if (
-                not self.params.fluid_only and getattr(self.solver, "embeddable", True)) else None
         pending, self._pending_sweep = self._pending_sweep, None
         volume_due = self.params.volume_every == "step" or frame_end
         self._volume_started = None  # (nothing a failed step began is carried on)
+        plan = self._region_plan(pending, dt)
+        embedded = None
+        if plan is not None:  # (the assembly, the sweep, the position solve and the
+            # network's forward pass in one region: learn/step_region.py)
+            with self._timed("volume"):
+                system = self._assemble_in_region(plan, pending, dt, u_old, volume_due)
+            pending = None
+        else:
+            with self._timed("assemble"):
+                system = self._build_system(dt, u_old)
+                # debug (sim.fluid_only: false): classical solvers iterate over every box
+                # cell
+                embedded = poisson.embed_in_box(system) if (
+                    not self.params.fluid_only
+                    and getattr(self.solver, "embeddable", True)) else None
         if pending is not None:  # (sim.overlap: the inside sweep was left for here)
             q = self._volume_system(system) if volume_due else None
             if q is None:
