@@ -18,6 +18,8 @@ from numba.core.extending import intrinsic
 
 
 def _fetch_add(ordering):
+    """The typing and code of an atomic fetch-and-add with LLVM's memory ``ordering``."""
+
     def typer(typingctx, counter, i, value):
         if not (isinstance(counter, types.Array) and counter.dtype == types.int64
                 and isinstance(i, types.Integer) and isinstance(value, types.Integer)):
@@ -49,18 +51,7 @@ def fetch_add(typingctx, counter, i, value):
     """``old = counter[i]; counter[i] += value; return old``, atomically (an int64
     array's element; LLVM's atomicrmw add, monotonic: the counter orders nothing else,
     and the parallel region's end is the barrier that publishes the pieces' writes)."""
-    if not (isinstance(counter, types.Array) and counter.dtype == types.int64
-            and isinstance(i, types.Integer) and isinstance(value, types.Integer)):
-        return None
-    sig = types.int64(counter, i, value)
-
-    def codegen(context, builder, signature, args):
-        arr = context.make_array(signature.args[0])(context, builder, args[0])
-        idx = context.cast(builder, args[1], signature.args[1], types.int64)
-        val = context.cast(builder, args[2], signature.args[2], types.int64)
-        return builder.atomic_rmw("add", builder.gep(arr.data, [idx]), val, "monotonic")
-
-    return sig, codegen
+    return _fetch_add("monotonic")(typingctx, counter, i, value)
 
 
 PIECES_PER_THREAD = 8  # pieces a kernel's work is cut into, per thread
