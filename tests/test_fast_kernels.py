@@ -1140,8 +1140,8 @@ def test_overlap_gives_the_same_frames(monkeypatch):
     run = nn_solver.RegionForward.run
     at = list(inspect.signature(step_region.assemble_sweep_forward.py_func).parameters)
 
-    def counted_region(self, kernel, args):
-        run(self, kernel, args)
+    def counted_region(self, args):
+        run(self, args)
         if args[at.index("position")] and args[at.index("meta")][2]:
             calls.append(int(args[at.index("done")][0]))
 
@@ -1176,9 +1176,9 @@ def test_the_networks_step_region_gives_the_stages_bits(threads, monkeypatch):
     ran = []
     run = nn_solver.RegionForward.run
 
-    def counted(self, kernel, args):
+    def counted(self, args):
         ran.append(1)
-        run(self, kernel, args)
+        run(self, args)
 
     monkeypatch.setattr(nn_solver.RegionForward, "run", counted)
     plan = Simulation._region_plan

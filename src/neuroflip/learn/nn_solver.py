@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from neuroflip.learn import step_region
 from neuroflip.learn.cpu_mlp import BLOCK
 from neuroflip.learn.cpu_mlp import supports as cpu_mlp_supports
 from neuroflip.learn.features import (
@@ -317,13 +318,24 @@ class RegionForward:
         """(floor, W0, b0, Wh, bh, Wo, bo) of the ``local`` network."""
         return (self.solver._local.floor, *self.cpu._weights())
 
-    def run(self, kernel, args):
-        """kernel(*args, ni, nh) through the network's compiled entry point."""
-        self.cpu.run(kernel, "_region_entry", args)
+    @staticmethod
+    def new_sync():
+        """The region's zeroed flags and counters (``step_region``'s slots)."""
+        return np.zeros(step_region.SYNC_SLOTS, np.int64)
 
-    def give(self, system, p):
+    def run(self, args):
+        """``step_region.assemble_sweep_forward(*args, ni, nh)`` through the network's
+        compiled entry point."""
+        self.cpu.run(step_region.assemble_sweep_forward, "_region_entry", args)
+
+    def give(self, system, p, sync):
         """The pressure (per FLUID cell) of ``system`` that the solver's next ``predict``
-        of that system returns (a predict of another system drops it)."""
+        of that system returns (a predict of another system drops it), once the region
+        (its ``sync``) has run every block of the forward pass."""
+        nblk = -(-system.n // self.block)
+        if int(sync[step_region.BLOCKS_DONE]) != nblk:
+            raise RuntimeError(f"the step's region ran {int(sync[step_region.BLOCKS_DONE])} "
+                               f"of the forward pass's {nblk} blocks")
         self.solver._given = (system, p)
 
 

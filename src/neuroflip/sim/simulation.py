@@ -412,11 +412,10 @@ class Simulation:
 
     def _assemble_in_region(self, plan, pending, dt, u_old, volume_due):
         """The step's system, its network pressure handed to the solver, and the position
-        solve's start (``_volume_started``), from one region (``learn/step_region.py``):
+        solve's start (``_volume_started``), from one region (``learn/step_region.py``,
+        which ``plan`` runs: the simulator does not import the network's code):
         ``poisson.assemble``'s fields (the numbering here, the rest in the region), the
         pending sweep's distances in phi. The same numbers as the stages one by one."""
-        from neuroflip.learn.step_region import BLOCKS_DONE, SYNC_SLOTS, assemble_sweep_forward
-
         p = self.params
         ghost = p.free_surface == "ghost"
         vc = p.volume_correction
@@ -436,7 +435,7 @@ class Simulation:
         meta = np.zeros(4, np.int64)
         pp = np.empty(n, np.float32)
         r = np.empty(n, np.float32)
-        sync = np.zeros(SYNC_SLOTS, np.int64)
+        sync = plan.new_sync()
         scale_out = np.zeros(1)
         ghost_phi = np.ascontiguousarray(self._phi, np.float64) if ghost else poisson.NO_PHI
         position = bool(volume_due) and stiffness > 0
@@ -447,7 +446,7 @@ class Simulation:
         u, v, w = poisson._c_order(*self.u)
         dist, state, dirty, rlo, rhi, band = pending.arrays
         density = np.ascontiguousarray(self.density) if vc else self.density
-        plan.run(assemble_sweep_forward, (
+        plan.run((
             dist, state, dirty, rlo, rhi, band, pending.lo, pending.ind,
             flags, cells, index, lo, hi, self.open_mask, u, v, w, dt / self.dx, self._phi,
             ghost_phi, poisson.THETA_MIN, density, stiffness, nbr, diag, touches_air,
@@ -462,11 +461,7 @@ class Simulation:
             counts[:m].copy(), dt, self.dx, p.rho, ghost_phi=ghost_phi,
             theta_min=float(poisson.THETA_MIN), source=poisson.NO_SOURCE,
             position_source=source), u_old)
-        nblk = -(-n // plan.block)
-        if int(sync[BLOCKS_DONE]) != nblk:
-            raise RuntimeError(f"the step's region ran {int(sync[BLOCKS_DONE])} of the "
-                               f"forward's {nblk} blocks")
-        plan.give(system, out)
+        plan.give(system, out, sync)
         if position and meta[2] != 0:
             q_sys = replace(system, d_hat=negsrc, position_source=poisson.NO_SOURCE,
                             extras={}, live=None)
