@@ -463,8 +463,7 @@ class Simulation:
             position_source=source), u_old)
         plan.give(system, out, sync)
         if position and meta[2] != 0:
-            q_sys = replace(system, d_hat=negsrc, position_source=poisson.NO_SOURCE,
-                            extras={}, live=None)
+            q_sys = self._position_system(system, negsrc)
             self._volume_started = (q_sys, x, precon, int(it[0]), bool(done[0]))
         return system
 
@@ -557,12 +556,18 @@ class Simulation:
         if src.shape[0] == 0 or not np.any(src):
             return None
         self._ensure_volume()
-        q_sys = replace(system, d_hat=-src, position_source=poisson.NO_SOURCE, extras={},
-                        live=None)
+        q_sys = self._position_system(system, -src)
         # sim.volume_warm_start: from the last step's potential (the source changes little
         # from step to step; a potential is a displacement's, no dt to rescale)
         x0 = q_sys.from_grid(self._q_prev) if self.params.volume_warm_start else None
         return q_sys, x0
+
+    @staticmethod
+    def _position_system(system, d_hat):
+        """The position solve's system: the step's operator with ``d_hat`` (minus its
+        position source), no source, extras or live grids of its own."""
+        return replace(system, d_hat=d_hat, position_source=poisson.NO_SOURCE, extras={},
+                       live=None)
 
     def _ensure_volume(self):
         """The position solve's solver and grids, made on first use."""
