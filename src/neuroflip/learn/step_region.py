@@ -64,10 +64,24 @@ def _forward_share(sync, cells, nbr, lo, hi, flags, phi, r, diag, d_hat, pp, sca
     else:  # (the other task claimed it and is running it: no wait on work not started)
         while fetch_add_seq(sync, RESIDUAL_DONE, 0) == 0:
             pass
-    ny, nz = flags.shape[1], flags.shape[2]
-    ff, pf = flags.reshape(-1), phi.reshape(-1)
-    nblk = (n + BLOCK - 1) // BLOCK
     A, H1, H2, h, ls, p0 = local_block_buffers(ni, nh)
+    ran = _take_blocks(sync, cells, nbr, lo, hi, flags.reshape(-1), phi.reshape(-1),
+                       flags.shape[1], flags.shape[2], r, diag, pp, inv_scale, floor, W0, b0,
+                       Wh, bh, Wo, bo, scale, out, A, H1, H2, h, ls, p0, ni, nh)
+    fetch_add_seq(sync, BLOCKS_DONE, ran)
+
+
+# (no reference counting, numpy's error model: in a plain function, each call that
+# local_block's inputs make with array arguments counted references, atomic adds, and
+# the divisions checked their divisors: 1.55 -> 1.0 ms for the 794 blocks at R = 80 on
+# one thread, where a parallel loop's body, compiled without either, takes 0.96. It
+# allocates nothing: the caller's buffers. The same numbers.)
+@njit(_nrt=False, error_model="numpy", cache=True)
+def _take_blocks(sync, cells, nbr, lo, hi, ff, pf, ny, nz, r, diag, pp, inv_scale, floor,
+                 W0, b0, Wh, bh, Wo, bo, scale, out, A, H1, H2, h, ls, p0, ni, nh):
+    """Forward blocks taken TAKE at a time from sync[NEXT_BLOCK] until none are left
+    (``cpu_mlp.local_block`` each, into out); returns how many this task ran."""
+    nblk = (cells.shape[0] + BLOCK - 1) // BLOCK
     ran = 0
     while True:  # (TAKE blocks a fetch: an atomic add a block cost 0.1-0.2 ms at R = 80)
         first = fetch_add(sync, NEXT_BLOCK, TAKE)
@@ -78,7 +92,7 @@ def _forward_share(sync, cells, nbr, lo, hi, flags, phi, r, diag, d_hat, pp, sca
                         floor, W0, b0, Wh, bh, Wo, bo, scale, out, A, H1, H2, h, ls, p0, ni,
                         nh)
             ran += 1
-    fetch_add_seq(sync, BLOCKS_DONE, ran)
+    return ran
 
 
 @njit(cache=True)
