@@ -35,7 +35,6 @@ from omegaconf import OmegaConf
 
 from neuroflip.learn import nn_solver, step_region
 from neuroflip.learn.cpu_mlp import BLOCK, local_block, local_block_buffers
-from neuroflip.learn.features import local_residual
 from neuroflip.pipeline.config import CONF_DIR, build_simulation
 
 
@@ -66,12 +65,6 @@ def _prange(sync, cells, nbr, lo, hi, ff, pf, ny, nz, r, diag, pp, inv_scale, fl
             local_block(blk, cells, nbr, lo, hi, ff, pf, ny, nz, r, diag, pp, inv_scale,
                         floor, W0, b0, Wh, bh, Wo, bo, scale, out, A, H1, H2, h, ls, p0, ni,
                         nh)
-
-
-@njit
-def _residuals(pp, nbr, diag, d_hat, inv_scale, r):
-    for c in range(r.shape[0]):
-        r[c] = local_residual(pp, nbr, diag, d_hat, inv_scale, c)
 
 
 def captured_region(warm):
@@ -121,22 +114,20 @@ def main():
     a = ap.parse_args()
     numba.set_num_threads(2)
     plan, args = captured_region(a.warm)
-    names = list(step_region.assemble_sweep_forward.py_func.__code__.co_varnames[
-        :step_region.assemble_sweep_forward.py_func.__code__.co_argcount])
-    at = dict(zip(names, range(len(names))))
+    code = step_region.assemble_sweep_forward.py_func.__code__
+    names = code.co_varnames[:code.co_argcount]
 
     def fresh():
         return [x.copy() if isinstance(x, np.ndarray) else x for x in args]
 
     ran = fresh()
     plan.run(ran)  # (compiles or loads the region; its outputs are the reference)
-    g = {k: ran[i] for k, i in at.items() if i < len(ran)}
+    g = dict(zip(names, ran))  # (the region's arguments by name, as it left them)
     n = g["cells"].shape[0]
     print(f"R = 80, {n} FLUID cells, {(n + BLOCK - 1) // BLOCK} forward blocks of {BLOCK}")
     scale = float(g["scale_out"][0])
     inv_scale = np.float32(1.0 / scale)
-    r = np.empty(n, np.float32)
-    _residuals(g["pp"], g["nbr"], g["diag"], g["d_hat"], inv_scale, r)
+    r = g["r"]  # (the residuals the region's pass wrote, which its blocks read)
     flags, phi = g["flags"], g["phi"]
     floor, W0, b0, Wh, bh, Wo, bo = plan.forward_args()
     ni, nh = plan.cpu.ni, plan.cpu.nh
